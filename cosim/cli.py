@@ -64,6 +64,9 @@ def make_parser() -> argparse.ArgumentParser:
     o.add_argument("--carrier", choices=("inproc", "zenoh", "can"), default=None)
     o.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value (dotted path), e.g. network.delay=0.5")
+    o.add_argument("--all-processes", action="store_true",
+                   help="with --carrier zenoh|can: run every controller as its own process over the "
+                        "carrier, not only those marked process = true")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
     s = _sub(subs, "sweep", "run a grid of scenario variants in parallel; one row of metrics per run")
@@ -141,7 +144,8 @@ def cmd_orchestrate(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     progress = _Progress(plan, sys.stderr.isatty() and not args.quiet)
     try:
-        result = run_plan(plan, out, raw, carrier, progress if progress.enabled else None)
+        result = run_plan(plan, out, raw, carrier, progress if progress.enabled else None,
+                          args.all_processes)
     finally:
         progress.close()
     run = result.run

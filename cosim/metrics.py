@@ -41,7 +41,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-VERDICTS = ("synchronized", "anti-synchronized", "converged to rest", "bounded", "diverged")
+VERDICTS = ("synchronized", "anti-synchronized", "converged to rest", "bounded", "diverged",
+            "undetermined")
 
 PLANT_DEFAULTS = {"point_mass": {"m": 1.0}, "phase_oscillator": {"omega": 1.0},
                   "pendulum": {"L": 1.0, "g": 9.81, "d": 0.0}, "arm2": {}}
@@ -233,14 +234,38 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _scale(s: np.ndarray) -> float:
+    """The magnitude a series is measured against: max |s| (0 for an all-zero series)."""
+    return float(np.abs(s).max()) if s.size else 0.0
+
+
+def _ratio(s: np.ndarray) -> float | None:
+    """final / initial; None when the series starts at 0 (no growth ratio exists)."""
+    if s.size == 0 or s[0] == 0:
+        return None
+    return _f(s[-1] / s[0])
+
+
+def _summary(series: np.ndarray) -> dict:
+    """A storage function over the run: its values, not a claim about it (Σ V_i need not
+    decrease — e.g. under delayed tracking only the law's Lyapunov function does)."""
+    return {"initial": _f(series[0]), "final": _f(series[-1]), "max": _f(series.max()),
+            "ratio": _ratio(series)}
+
+
 def _monotone(series: np.ndarray, tol_rel: float, start_row: int = 0) -> dict:
+    """Is a Lyapunov function non-increasing from row `start_row` on?
+
+    A step's increase counts against the function's scale over that window, max |L|
+    (against L(0) a function that starts at ~0 would turn round-off into a huge relative
+    increase): monotone ⇔ max_k (L_{k+1} − L_k) ≤ tol_rel · max |L|."""
     s = series[start_row:]
     inc = np.diff(s)
-    ref = max(abs(float(s[0])), 1e-300) if s.size else 1.0
+    ref = _scale(s)
     max_inc = float(inc.max()) if inc.size else 0.0
-    return {"initial": _f(series[0]), "final": _f(series[-1]),
-            "ratio": _f(series[-1] / series[0]) if series[0] != 0 else None,
-            "max_step_increase": _f(max_inc), "max_rel_step_increase": _f(max_inc / ref),
+    return {"initial": _f(series[0]), "final": _f(series[-1]), "ratio": _ratio(series),
+            "max_step_increase": _f(max_inc),
+            "max_rel_step_increase": _f(max_inc / ref) if ref > 0 else 0.0,
             "monotone": bool(max_inc <= tol_rel * ref), "tol_rel": tol_rel,
             "from_time": None}
 
@@ -617,15 +642,31 @@ def _vget(spec, name, default=None):
     return default if v is None else v
 
 
-def verdict(cols, info, lyap: np.ndarray | None, spec=None) -> dict:
-    """Classify the run; `spec` is the [verdict] section (dict or model) or None."""
+def _undetermined(detail: dict, reason: str) -> dict:
+    detail.update(verdict="undetermined", holds=[], reason=reason)
+    if detail.get("expect") is not None:
+        detail["pass"] = False
+    return detail
+
+
+def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "complete",
+            reached: float | None = None) -> dict:
+    """Classify the run over its window [after, stop_time]; `spec` is the [verdict]
+    section (dict or model) or None.
+
+    The window belongs to the planned run: `after` defaults to ¾ of stop_time (not of the
+    last sample). A run that did not complete (`status` failed, interrupted, killed), or
+    whose records do not reach into the window, has not shown what a verdict claims: its
+    verdict is "undetermined" with the reason, never a pass."""
     spec = spec if spec is not None else info.verdict
     t, dt, _ = _grid(cols, info)
+    stop = float(info.stop_time) if info.stop_time is not None else float(t[-1])
+    reached = float(t[-1]) if reached is None else float(reached)
     signal = _vget(spec, "signal", info.output)
     tol = float(_vget(spec, "tol", 1e-3))
     after = _vget(spec, "after", None)
     if after is None:
-        after = 0.75 * float(t[-1])
+        after = 0.75 * stop
     after = float(after)
     factor = float(_vget(spec, "diverge_factor", 10.0))
     use_delayed = bool(_vget(spec, "delayed", False))
@@ -636,16 +677,23 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None) -> dict:
         detail["verdict"] = None
         detail["reason"] = f"signal {signal!r} is not recorded for every agent"
         return detail
+    window = f"the verdict window [{after:g}, {stop:g}] s"
+    if status != "complete":
+        where = "before " + window + " begins" if reached < after else "inside " + window
+        return _undetermined(detail, f"the run {status} at t = {reached:g} s, {where}; "
+                                     "a verdict needs the whole window")
+    if after > stop:
+        return _undetermined(detail, f"verdict.after = {after:g} s lies beyond stop_time = {stop:g} s")
     W = t >= after - 1e-12
     if not W.any():
-        W = t >= t[-1]
+        return _undetermined(detail, f"no recorded sample in {window} (last at t = {float(t[-1]):g} s)")
     holds = []
     finite = bool(np.all(np.isfinite(y)))
     diverged = not finite
     reasons = []
-    if lyap is not None and finite and lyap[0] > 0:
-        ratio = float(lyap[-1] / lyap[0])
-        detail["energy_ratio"] = _f(ratio)
+    ratio = _ratio(lyap) if lyap is not None and finite and lyap[0] > 0 else None
+    if ratio is not None:
+        detail["energy_ratio"] = ratio
         if ratio > factor:
             diverged = True
             reasons.append(f"energy grew by {ratio:.3g} > {factor:g}")
@@ -699,8 +747,10 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None) -> dict:
 
 # -- the entry point ---------------------------------------------------------------------
 
-def compute_metrics(table, info: AgentsInfo | None) -> dict:
-    """All metrics of a run as a JSON-ready dict (see the module docstring)."""
+def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
+                    reached: float | None = None) -> dict:
+    """All metrics of a run as a JSON-ready dict (see the module docstring). `status` and
+    `reached` (the simulated time the run got to) tell the verdict what the run showed."""
     if info is None:
         return {}
     cols = as_columns(table)
@@ -713,7 +763,7 @@ def compute_metrics(table, info: AgentsInfo | None) -> dict:
 
     S = storage(cols, info)
     if S is not None:
-        out["storage"] = _monotone(S, energy_tol)
+        out["storage"] = _summary(S)
     ly = lyapunov(cols, info, notes)
     lyap_series = None
     if ly is not None:
@@ -729,7 +779,7 @@ def compute_metrics(table, info: AgentsInfo | None) -> dict:
         allow = zoh_allowance(cols, info)
         if allow is not None and series.size > 1:
             excess = np.diff(series)[start:] - allow[:-1][start:]
-            ref = max(abs(float(series[0])), 1e-300)
+            ref = _scale(series[start:])
             rec["max_excess_over_zoh"] = _f(excess.max() if excess.size else 0.0)
             rec["monotone_zoh"] = bool((excess.max() if excess.size else 0.0) <= 1e-12 * ref)
         out["lyapunov"] = rec
@@ -766,7 +816,7 @@ def compute_metrics(table, info: AgentsInfo | None) -> dict:
     inv = invariant(cols, info, notes)
     if inv is not None:
         out["invariant"] = inv
-    v = verdict(cols, info, lyap_series)
+    v = verdict(cols, info, lyap_series, status=status, reached=reached)
     out["verdict"] = v.get("verdict")
     out["verdict_detail"] = v
     if v.get("expect") is not None:

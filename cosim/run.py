@@ -128,6 +128,37 @@ def _jsonable(x):
     return x
 
 
+def place_controllers(plan: Plan, carrier: str, all_processes: bool = False) -> None:
+    """Decide where each controller runs before anything starts.
+
+    `carrier = "inproc"` runs every controller in the orchestrator (also those marked
+    `process = true`). A network carrier runs the marked ones as processes over it — or
+    every one with `all_processes` — and refuses a scenario in which nothing would travel
+    over the carrier the user asked for, rather than silently running in-process."""
+    if carrier == "inproc":
+        if all_processes:
+            raise BadInput("--all-processes needs a network carrier: add --carrier zenoh or --carrier can")
+        return
+    if all_processes:
+        for c in plan.controllers:
+            c.process = True
+    if not any(c.process for c in plan.controllers):
+        what = "has no controllers" if not plan.controllers else "marks no controller `process = true`"
+        raise BadInput(f"{plan.source}: --carrier {carrier}: the scenario {what}, so nothing would run "
+                       f"over {carrier}" + ("" if not plan.controllers else
+                       "; mark the controllers that should run as their own processes "
+                       "(`process = true` in [[controller]] or [agents.controller]), or add "
+                       "--all-processes to run every controller over the carrier"))
+
+
+def placement(plan: Plan, carrier: str) -> dict:
+    """run.json "controllers": where each controller ran and over what."""
+    return {c.name: {"plugin": c.plugin,
+                     "ran": "process" if c.process and carrier != "inproc" else "in-process",
+                     "over": carrier if c.process and carrier != "inproc" else None}
+            for c in plan.controllers}
+
+
 def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | None]:
     """Controller hosts: in-process, or remote processes over the carrier (their logs in
     `<out>/controllers/`)."""
@@ -138,7 +169,8 @@ def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | 
 
 
 def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
-             progress: Callable[[int], None] | None = None) -> RunResult:
+             progress: Callable[[int], None] | None = None, all_processes: bool = False) -> RunResult:
+    place_controllers(plan, carrier, all_processes)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -149,7 +181,8 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
         (out_dir / old).unlink(missing_ok=True)
     t_start = time.perf_counter()
     run = {"scenario": _jsonable(raw), "source": plan.source, "seed": plan.scenario.simulation.seed,
-           "carrier": carrier, "versions": versions(plan), "resolved": describe(plan),
+           "carrier": carrier, "controllers": placement(plan, carrier),
+           "versions": versions(plan), "resolved": describe(plan),
            "status": "running", "error": None}
     rec = Recorder(out_dir / "results.parquet", plan.record, plan.scenario.simulation.flush_rows)
     # a first run.json: a folder whose run was killed says "running" until recovered
@@ -243,7 +276,7 @@ def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
         from .recorder import load_results
         # long runs are decimated for the metrics: memory stays bounded by METRIC_ROWS
         table = load_results(out_dir, None, METRIC_ROWS)
-        return compute_metrics(table, info_from_plan(plan))
+        return compute_metrics(table, info_from_plan(plan), run["status"], run["time_reached"])
     except Exception as exc:  # noqa: BLE001 - metrics must never lose a run's results
         return {"error": f"metrics failed: {type(exc).__name__}: {exc}"}
 
@@ -257,10 +290,10 @@ def _plots(plan: Plan, out_dir: Path) -> None:
 
 
 def run_scenario(path: str | Path, out_dir: str | Path, overrides=(), carrier: str | None = None,
-                 progress: Callable[[int], None] | None = None) -> RunResult:
+                 progress: Callable[[int], None] | None = None, all_processes: bool = False) -> RunResult:
     """Load, resolve and run one scenario; the library entry point behind `cosim orchestrate`."""
     scenario, raw = load_scenario(path, list(overrides))
     if carrier is not None:
         scenario.network.carrier = carrier
     plan = resolve(scenario, path, raw)
-    return run_plan(plan, Path(out_dir), raw, scenario.network.carrier, progress)
+    return run_plan(plan, Path(out_dir), raw, scenario.network.carrier, progress, all_processes)

@@ -81,7 +81,8 @@ def test_rc1_point_masses(run):
     v = agents(cols, "dq", 4)
     assert np.abs(v[:, after(cols, 20)]).max() < 1e-3
     assert np.abs(agents(cols, "p", 4).sum(axis=0)).max() < 1e-9
-    assert meta["metrics"]["storage"]["monotone"]
+    ly = meta["metrics"]["lyapunov"]
+    assert ly["function"].startswith("2 Σ V_i") and ly["monotone"]     # Theorem 2: V = 2 Σ V_i
 
 
 def test_rc2_pendula_death(run):
@@ -89,8 +90,8 @@ def test_rc2_pendula_death(run):
     w = after(cols, 200)
     assert np.abs(agents(cols, "q", 2)[:, w]).max() < 1e-3
     assert np.abs(agents(cols, "dq", 2)[:, w]).max() < 1e-3
-    st = meta["metrics"]["storage"]
-    assert st["monotone"] and st["max_rel_step_increase"] < 1e-6
+    ly = meta["metrics"]["lyapunov"]
+    assert ly["monotone"] and ly["max_rel_step_increase"] < 1e-6
 
 
 def _monolithic_pendula(L, K, q0, sigma, stop):
@@ -220,8 +221,8 @@ def test_rc11_arm2(run):
     for v in ("dq1", "dq2"):
         d = agents(cols, v, 2)
         assert np.abs(d[0] - d[1])[w].max() < 1e-3
-    st = meta["metrics"]["storage"]
-    assert st["monotone"] and st["ratio"] < 1
+    ly = meta["metrics"]["lyapunov"]
+    assert ly["monotone"] and ly["ratio"] < 1 and meta["metrics"]["storage"]["ratio"] < 1
 
 
 @pytest.mark.parametrize("name", [
