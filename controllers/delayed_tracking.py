@@ -40,11 +40,12 @@ written in continuous time, which leaves an O(h) drift of that quantity.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import Ledger, json_float
 
 from ._common import out, vec
 
@@ -79,6 +80,57 @@ class DelayedTracking(Controller):
                "Vr": Port("storage ½ rᵀ M r", size=1)}
     parameters = {"model": "point_mass", "lam": 1.0, "K": 1.0, "m": 1.0,
                   "sampling": "exact", "compensate_damping": True, **ARM2_DEFAULTS}
+    coupled_output = "r"
+
+    # -- evidence (cosim.evidence) ----------------------------------------------------------
+    @classmethod
+    def _exact_masses(cls, run):
+        """m_i of m ṙ = τ̄, exact in sampled time only for point masses with the ZOH feedback."""
+        if run.param("model", "point_mass") != "point_mass" or run.param("sampling", "exact") != "exact":
+            return None
+        return np.array([float(run.param("m", 1.0, i)) for i in range(run.n)])
+
+    @classmethod
+    def energy(cls, run):
+        """2 Σ ½ rᵀMr + K Σ_e w_e ∫_{t−T_e}^{t} ‖r_src‖² (§4, (62)–(63))."""
+        if run.scattering is not None:
+            return run.scattering_ledger()
+        K = run.param("K", 1.0)
+        if isinstance(K, Mapping):
+            return None
+        Vr = run.signal("Vr")
+        if Vr is None:
+            return None
+        ledger = run.delayed_coupling_ledger("2 Σ ½ rᵀMr + K Σ_e w ∫_{t−T}^{t} ‖r_j‖² (§3.3)",
+                                             2.0 * Vr[:, :, 0].sum(axis=0), float(K))
+        m = cls._exact_masses(run)
+        ledger.zoh = None if m is None else run.zoh_allowance("ubar", m, factor=2.0)
+        if run.initial_history == "none":
+            ledger.from_time = run.first_delivery_time()
+        return ledger
+
+    @classmethod
+    def invariant(cls, run):
+        """Σ m_i r_i plus the messages in flight; r* = λ q* fixes the common position."""
+        K = run.param("K", 1.0)
+        name, r = run.coupled()
+        inv = run.consensus_invariant(name, r, cls._exact_masses(run),
+                                      None if isinstance(K, Mapping) else float(K))
+        if inv is None or run.scattering is not None:
+            return inv
+        q = run.signal("q")
+        lam = float(run.param("lam", 1.0))
+        per_agent = inv["_per_agent"]
+        if q is not None and q.shape[2] == 1:
+            if "predicted" in inv:
+                inv["predicted_q"] = float(per_agent[0]) / lam
+            inv["final_q"] = [float(v) for v in q[:, -1, 0]]
+            inv["max_error_q"] = json_float(np.abs(q[:, -1, 0] - per_agent / lam).max())
+        return inv
+
+    @classmethod
+    def metrics(cls, run):
+        return {}       # the preliminary feedback does not conserve Σ p: no momentum claim
 
     @classmethod
     def declare_ports(cls, params):

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import VerdictRule
 
 from ._common import StaticChi, out, solve_scattering, vec
 
@@ -32,6 +33,10 @@ class Kuramoto(Controller):
               "nbr": Port("neighbours' phases θ_j", size=0, multi=True)}
     outputs = {"u": Port("phase input u_i", size=0)}
     parameters = {"K": 1.0, "N": 0}
+
+    @classmethod
+    def verdict_rule(cls, run):
+        return VerdictRule(angles=True)     # phases live on a circle: growing θ is no divergence
 
     @classmethod
     def check_parameters(cls, params):

@@ -48,6 +48,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import Ledger
 
 from ._common import CHI_NAMES, StaticChi, edge_key, out, solve_scattering, vec
 
@@ -61,6 +62,23 @@ class NonlinearSync(Controller):
                "Vc": Port("storage Σ_j w_ji V_ji of the dynamic couplings", size=1)}
     parameters = {"chi": "tanh", "K": 1.0, "a": 1.0, "limit": 1.0, "B": 0.0,
                   "z0": 0.0, "x0": None}
+    storage_output = "Vc"
+
+    @classmethod
+    def energy(cls, run):
+        """Σ V_i + Σ_{(i,j)∈E} V_ji (Theorem 6, (26)); behind scattering channels (35)."""
+        if run.scattering is not None:
+            return run.scattering_ledger()
+        S = run.storage()
+        if S is None:
+            return None
+        terms = {"storage": S}
+        Vc = run.signal("Vc")
+        if Vc is not None:
+            # (26) counts each undirected edge once; both ends hold a mirror copy of its
+            # state (z_ij = −z_ji), so the recorded Vc of the two ends add up to twice V_ji
+            terms["couplings"] = 0.5 * Vc[:, :, 0].sum(axis=0)
+        return Ledger("Σ V_i + Σ_{(i,j)∈E} V_ji (Theorem 6, (26))", terms, run.zoh_allowance("u"))
 
     @classmethod
     def check_parameters(cls, params):

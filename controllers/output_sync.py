@@ -19,11 +19,12 @@ form ŷ = (√(2b) s + K w y)/(b + K w) (MODELS.md §3.8).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import Ledger, VerdictRule
 
 from ._common import GainSchedule, out, vec
 
@@ -65,6 +66,42 @@ class OutputSync(Controller):
             w = np.asarray(nbr.weights, dtype=float)
             u = self.K(t) * (w[:, None] * (self.sigma * vals - y[None, :])).sum(axis=0)
         return {"u": out(u)}
+
+    # -- evidence (cosim.evidence) ----------------------------------------------------------
+    @classmethod
+    def energy(cls, run):
+        """2 Σ V_i plus K Σ_e w_e ∫_{t−T_e}^{t} ‖y_src‖² with delays (Theorems 2–5)."""
+        if run.scattering is not None:
+            return run.scattering_ledger()
+        S = run.storage()
+        K = run.param("K", 1.0)
+        if isinstance(K, Mapping):          # a time-varying gain: Theorems 3/4, no delays
+            if any((d or 0) > 0 for d in run.delays()):
+                run.notes.append("lyapunov: a time-varying K with delays is not covered by Theorems 3–5")
+                return None
+            if S is None:
+                return None
+            return Ledger("2 Σ V_i (Theorems 3/4, (15))", {"storage": 2.0 * S}, run.zoh_allowance("u", factor=2.0))
+        if S is None:
+            return None
+        ledger = run.delayed_coupling_ledger("2 Σ V_i + K Σ_e w ∫_{t−T}^{t} ‖y_j‖² (Theorem 5, (20))",
+                                             2.0 * S, float(K), undelayed="2 Σ V_i (Theorem 2, (7))")
+        ledger.zoh = run.zoh_allowance("u", factor=2.0)
+        if run.initial_history == "none":   # the graph is balanced once every edge delivered
+            ledger.from_time = run.first_delivery_time()
+        return ledger
+
+    @classmethod
+    def invariant(cls, run):
+        """Σ m_i y_i plus the messages in flight (balanced graph, σ = 1, constant K)."""
+        K = run.param("K", 1.0)
+        gain = None if isinstance(K, Mapping) or float(run.param("sigma", 1)) != 1.0 else float(K)
+        name, y = run.coupled()
+        return run.consensus_invariant(name, y, run.coupled_masses(), gain)
+
+    @classmethod
+    def verdict_rule(cls, run):
+        return VerdictRule(anti=float(run.param("sigma", 1) or 1) == -1.0)
 
     # -- scattering (cosim.scattering) -----------------------------------------------------
     def reconstruct(self, t, s_in, y_own, b, weight=1.0, meta=None, source=None):

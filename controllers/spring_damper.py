@@ -11,8 +11,9 @@ chi = "spring_damper" on a graph with scattering = { b = ... }).
 Ports: ``y`` = [x_1..x_d, v_1..v_d] (output = ["q", "dq"] for point masses), ``nbr`` the
 same from each neighbour; output ``u`` (d values).
 
-Energy for the verdict: ½ Σ m v² + Σ_{undirected edges} ½ K w (x_i − x_j)², computed by
-cosim.metrics from the plant outputs.
+Energy for the verdict (`energy`): Σ V_i + Σ_e ¼ K w_e (x_src − x_dst)², the physical
+energy of the springs were they undelayed (each undirected edge appears in both
+directions, hence ¼).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import Ledger
 
 from ._common import out, vec
 
@@ -40,6 +42,18 @@ class SpringDamper(Controller):
         if not (float(p["K"]) >= 0 and float(p["B"]) >= 0):
             raise ValueError("K and B must be >= 0")
         return p
+
+    @classmethod
+    def energy(cls, run):
+        q = run.signal("q")
+        S = run.storage()
+        if S is None or q is None:
+            return None
+        K = float(run.param("K", 1.0))
+        springs = sum(0.25 * K * e.weight * ((q[e.src - 1] - q[e.dst - 1]) ** 2).sum(axis=1)
+                      for e in run.edges)
+        return Ledger("Σ V_i + Σ_e ¼ K w (q_src − q_dst)² (undelayed spring energy)",
+                      {"storage": S, "springs": springs}, run.zoh_allowance("u"))
 
     def setup(self, context):
         self.K, self.B = float(self.params["K"]), float(self.params["B"])

@@ -26,6 +26,13 @@ Value types handed to `step`:
 
 Discovery: the entry-point group ``cosim.controllers`` (name → class) or a
 ``"module:Class"`` path; see `load_controller_class`.
+
+What a law claims about a run it took part in — its Lyapunov/energy function with the
+channel and in-flight terms, its conserved quantity, how its verdict reads the signal,
+extra metric sections — it says through the class methods `energy`, `invariant`,
+`verdict_rule` and `metrics`, which get the recorded run (`cosim.evidence.AgentsRun`)
+after the run; the defaults give every law the generic evidence (Σ V_i, scattering
+channels, momentum). See `cosim.evidence` for an example.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from .errors import BadInput, did_you_mean
+from .evidence import Ledger, VerdictRule
 
 ENTRY_POINT_GROUP = "cosim.controllers"
 
@@ -118,6 +126,39 @@ class Controller:
 
     def teardown(self) -> None:
         """Called once after the last step, also when the run failed."""
+
+    # -- evidence: what the run's metrics know of this law (cosim.evidence) ---------------
+    coupled_output: ClassVar[str | None] = None     # the output the law synchronizes, when
+                                                    # not the plants' (e.g. r = q̇ + λ q)
+    storage_output: ClassVar[str | None] = None     # an output carrying the controller's own
+                                                    # stored energy (a dynamic coupling's)
+
+    @classmethod
+    def energy(cls, run) -> Ledger | None:
+        """The law's Lyapunov function over the recorded run. Default: Σ V_i of the plants,
+        plus the channel energies (and `storage_output`) on scattering channels."""
+        if run.scattering is not None:
+            return run.scattering_ledger()
+        S = run.storage()
+        return None if S is None else Ledger("Σ V_i", {"storage": S}, run.zoh_allowance("u"))
+
+    @classmethod
+    def invariant(cls, run) -> dict | None:
+        """The conserved quantity of the coupling and the value it predicts. Default: the
+        scattering channels' one, for integrator agents."""
+        name, y = run.coupled()
+        return run.consensus_invariant(name, y, run.coupled_masses())
+
+    @classmethod
+    def verdict_rule(cls, run) -> VerdictRule:
+        """How the verdict reads the coupled signal (anti-synchronization, angles)."""
+        return VerdictRule()
+
+    @classmethod
+    def metrics(cls, run) -> dict:
+        """Extra sections of run.json "metrics". Default: the plants' total momentum."""
+        mom = run.momentum()
+        return {} if mom is None else {"momentum": mom}
 
 
 def load_controller_class(spec: str, where: str = "controller.plugin") -> type[Controller]:

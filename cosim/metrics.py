@@ -3,119 +3,50 @@
 `compute_metrics(table, info)` takes the results (a pyarrow Table or a dict of numpy
 columns: "time", "<component>.<variable>", vector ports as "<component>.<port>[k]") and
 an `AgentsInfo` (agents, plant and controller names, output variables, edges with their
-delays and weights, the step) and returns a JSON-ready dict — what run.json "metrics"
-holds. Every quantity is defined on the sampled grid t_k = k h exactly as the theory
-layer's derivations use it (docs/theory.md §5):
+delays and weights, the step, the plug-in class) and returns a JSON-ready dict — what
+run.json "metrics" holds. Every quantity is defined on the sampled grid t_k = k h
+(docs/theory.md §5).
 
-storage         S(t) = Σ V_i (plants output their storage V)
-lyapunov        the Lyapunov function of the law in use, with the delay and channel terms:
-                  output_sync       2 Σ V_i + K Σ_e w_e W_e,  W_e(t_k) = h Σ_{l=k−d_e}^{k−1} ‖y_src(t_l)‖²
-                  delayed_tracking  2 Σ ½ r_iᵀM_i r_i + K Σ_e w_e h Σ_{window} ‖r_src‖²
-                  nonlinear_sync    Σ V_i + ½ Σ Vc_i            (Theorem 6, (26): each undirected
-                                    edge once; its two ends hold mirror copies of the state)
-                  scattering        Σ V_i + Σ V_ch + Σ Vc_i     (Theorem 8, (35))
-                  spring_damper     Σ V_i + Σ_e ¼ K w_e (q_src − q_dst)²  (the physical energy)
-                W_e is the in-flight term ∫_{t−T}^{t} y_jᵀy_j of (20) as a left Riemann sum over
-                the messages on the link (the history convention fills l < 0).
-sync_error      max_{i,j} ‖y_i − y_j‖_∞ (Def. 3)
+What a law claims — its Lyapunov function with channel and in-flight terms, its conserved
+quantity, how the verdict reads its signal, extra sections — comes from the plug-in class
+itself (`cosim.controller.Controller.energy`, `invariant`, `verdict_rule`, `metrics`,
+over a `cosim.evidence.AgentsRun`); this module holds no law and no plant of its own:
+
+storage         Σ V_i over the run (plants output their storage V), reported, not judged
+lyapunov        the law's ledger L: values, max step increase, and whether L is
+                non-increasing from `from_time` on — each step's increase measured against
+                max |L| over that window (monotone ⇔ max ΔL ≤ energy_tol · max |L|), and,
+                for integrator agents, against the zero-order hold's own ½ h² ‖u‖²/m
+                (monotone_zoh)
+sync_error      max_{i,j} ‖y_i − y_j‖_∞ (Chopra & Spong, Definition 3)
 delayed_sync    max_{i,j} ‖y_i(t − T_ij) − y_j(t)‖_∞ with T_ij the (shortest) path delay (Def. 4)
-antisync_error  max over edges ‖y_i + y_j‖_∞
-frequency       phase arc max θ − min θ, spread of θ̇, mean-frequency and mean-phase drift
-momentum        Σ p_i (point masses)
-invariant       the conserved quantity of the delayed linear coupling or of the scattering
-                channel (drift-free agents), its drift and the consensus value it predicts
+antisync_error  max over edges ‖y_i + y_j‖_∞ (laws that claim anti-synchronization)
+frequency       agents with a phase θ: arc max θ − min θ, spread of θ̇, mean-frequency and
+                mean-phase drift
+invariant       the law's conserved quantity, its drift and the consensus value it predicts
 channels        V_ch per scattering channel (= Ech at both ends), its minimum
-verdict         synchronized | anti-synchronized | converged to rest | bounded | diverged
+verdict         synchronized | anti-synchronized | converged to rest | bounded | diverged,
+                or undetermined when the run did not show its whole window
 
 The verdict section of a scenario (`[verdict]`) sets: signal (plant output or controller
-output name, or a list), after (s), tol, expect, and optionally diverge_factor (default
-10), energy_tol (per-step relative increase allowed, default 1e-6) and delayed (use the
-Def. 4 error for "synchronized").
+output name, or a list), after (s; default ¾ of stop_time), tol, expect, and optionally
+diverge_factor (default 10), energy_tol (per-step increase allowed relative to max |L|,
+default 1e-6) and delayed (use the Def. 4 error for "synchronized").
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
+from .controller import Controller
+from .evidence import (AgentsInfo, AgentsRun, EdgeInfo, as_columns, find_column,  # noqa: F401
+                       fmu_plant_facts, json_float as _f, rows_of as _rows)
+
+
 VERDICTS = ("synchronized", "anti-synchronized", "converged to rest", "bounded", "diverged",
             "undetermined")
-
-PLANT_DEFAULTS = {"point_mass": {"m": 1.0}, "phase_oscillator": {"omega": 1.0},
-                  "pendulum": {"L": 1.0, "g": 9.81, "d": 0.0}, "arm2": {}}
-
-
-@dataclass
-class EdgeInfo:
-    """A directed message edge src → dst (dst receives src's output)."""
-
-    src: int
-    dst: int
-    delay: float | None = 0.0        # constant delay in s; None when not constant
-    weight: float = 1.0
-    active: list | None = None       # [[t_on, t_off], ...]; None = always
-    period: float | None = None
-
-
-@dataclass
-class AgentsInfo:
-    """What the metrics need to know about the agents of a run."""
-
-    n: int
-    edges: list[EdgeInfo]
-    step: float
-    output: list[str]
-    input: list[str] = field(default_factory=list)
-    plants: list[str] | None = None
-    controllers: list[str] | None = None
-    plant_model: str | None = None            # built-in FMU name, e.g. "point_mass"
-    plugin: str | None = None                 # controller plug-in (entry point or module:Class)
-    plant_params: list[dict] = field(default_factory=list)
-    plant_start: list[dict] = field(default_factory=list)
-    controller_params: list[dict] = field(default_factory=list)
-    initial_history: str = "hold_initial"
-    scattering_b: float | None = None
-    directed: bool = False
-    schedule_period: float | None = None
-    verdict: dict | None = None
-    options: dict = field(default_factory=dict)
-    stop_time: float | None = None
-
-    def __post_init__(self):
-        self.plants = self.plants or [f"p{i}" for i in range(1, self.n + 1)]
-        self.controllers = self.controllers or [f"c{i}" for i in range(1, self.n + 1)]
-        self.output = [self.output] if isinstance(self.output, str) else list(self.output)
-        self.input = [self.input] if isinstance(self.input, str) else list(self.input)
-        self.edges = [e if isinstance(e, EdgeInfo) else EdgeInfo(**e) for e in self.edges]
-
-    @property
-    def law(self) -> str | None:
-        """The shipped law in use (output_sync, …), or None for a user's plug-in."""
-        p = self.plugin or ""
-        names = {"output_sync": "OutputSync", "nonlinear_sync": "NonlinearSync",
-                 "kuramoto": "Kuramoto", "delayed_tracking": "DelayedTracking",
-                 "spring_damper": "SpringDamper"}
-        for name, cls in names.items():
-            if p == name or p.endswith(f":{cls}"):
-                return name
-        return None
-
-    def cparam(self, name: str, default: Any = None, agent: int = 0) -> Any:
-        if agent < len(self.controller_params):
-            return self.controller_params[agent].get(name, default)
-        return default
-
-    def pparam(self, name: str, agent: int) -> Any:
-        if agent < len(self.plant_params) and name in self.plant_params[agent]:
-            return self.plant_params[agent][name]
-        return PLANT_DEFAULTS.get(self.plant_model or "", {}).get(name)
-
-    @property
-    def schedule(self) -> bool:
-        return any(e.active is not None for e in self.edges)
 
 
 def info_from_plan(plan) -> AgentsInfo | None:
@@ -134,6 +65,9 @@ def info_from_plan(plan) -> AgentsInfo | None:
     edges = [EdgeInfo(e["src"], e["dst"], delay_seconds(d), e.get("weight", 1.0), e.get("active"),
                       a.get("schedule_period")) for e, d in zip(a["edges"], specs)]
     verdict = sc.verdict.model_dump() if getattr(sc, "verdict", None) is not None else None
+    first = pl.get(a["plants"][0])
+    defaults, integrator = fmu_plant_facts(first.fmu_path, first.md) if first else ({}, None)
+    law = cl[a["controllers"][0]].cls if a["controllers"][0] in cl else None
     return AgentsInfo(
         n=a["n"], edges=edges, step=plan.clock.time(plan.step), output=list(a["output"]),
         input=list(a["input"]), plants=list(a["plants"]), controllers=list(a["controllers"]),
@@ -144,7 +78,8 @@ def info_from_plan(plan) -> AgentsInfo | None:
         initial_history=sc.network.initial_history, scattering_b=a.get("scattering"),
         directed=a.get("directed", False), schedule_period=a.get("schedule_period"),
         verdict=verdict, options=dict(getattr(sc, "metrics", {}) or {}),
-        stop_time=plan.clock.time(plan.stop))
+        stop_time=plan.clock.time(plan.stop), plant_defaults=defaults, integrator=integrator,
+        law=law)
 
 
 def delay_seconds(spec) -> float | None:
@@ -158,80 +93,6 @@ def delay_seconds(spec) -> float | None:
         return float(spec.get("delay", 0.0) if isinstance(spec, Mapping) else spec.delay)
     return None
 
-
-# -- table access ------------------------------------------------------------------------
-
-def as_columns(table) -> dict[str, np.ndarray]:
-    """A pyarrow Table or a mapping of columns → dict of float numpy arrays."""
-    if hasattr(table, "column_names"):
-        return {n: np.asarray(table.column(n).to_numpy(), dtype=float) for n in table.column_names}
-    return {n: np.asarray(v, dtype=float) for n, v in table.items()}
-
-
-def _find(cols: Mapping[str, np.ndarray], comp: str, var: str) -> np.ndarray | None:
-    """(T, d) array of comp.var (a scalar column or vector columns comp.var[k])."""
-    name = f"{comp}.{var}"
-    if name in cols:
-        return cols[name][:, None]
-    parts = []
-    k = 0
-    while f"{name}[{k}]" in cols:
-        parts.append(cols[f"{name}[{k}]"])
-        k += 1
-    return np.stack(parts, axis=1) if parts else None
-
-
-def agent_signal(cols: Mapping[str, np.ndarray], info: AgentsInfo, var: str | Sequence[str]
-                 ) -> np.ndarray | None:
-    """(n, T, d) array of a signal of every agent: plant outputs first, then controller
-    outputs; a list of names is concatenated."""
-    names = [var] if isinstance(var, str) else list(var)
-    per_agent = []
-    for i in range(info.n):
-        parts = []
-        for v in names:
-            a = _find(cols, info.plants[i], v)
-            if a is None:
-                a = _find(cols, info.controllers[i], v)
-            if a is None:
-                return None
-            parts.append(a)
-        per_agent.append(np.concatenate(parts, axis=1))
-    return np.stack(per_agent)
-
-
-def _window_sums(a: np.ndarray, d: int, ext: float | np.ndarray | None) -> np.ndarray:
-    """S_k = Σ_{l=k−d}^{k−1} a_l (rows of a), with a_l = ext for l < 0 (None: zero)."""
-    T = a.shape[0]
-    c = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])   # c_k = Σ_{l<k}
-    k = np.arange(T)
-    lo = np.maximum(k - d, 0)
-    s = c[k] - c[lo]
-    if ext is not None and d > 0:
-        missing = np.clip(d - k, 0, d).astype(float)
-        s = s + missing.reshape((-1,) + (1,) * (a.ndim - 1)) * ext
-    return s
-
-
-def _grid(cols, info) -> tuple[np.ndarray, float, bool]:
-    t = cols["time"]
-    dt = float(t[1] - t[0]) if t.size > 1 else info.step
-    uniform = t.size > 1 and bool(np.allclose(np.diff(t), dt, rtol=1e-9, atol=1e-12))
-    return t, dt, uniform
-
-
-def _rows(delay: float, dt: float) -> int | None:
-    r = delay / dt
-    n = round(r)
-    return int(n) if abs(n - r) < 1e-6 else None
-
-
-def _f(x) -> float | None:
-    """A JSON-safe float (None for NaN/Inf)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _scale(s: np.ndarray) -> float:
@@ -269,163 +130,6 @@ def _monotone(series: np.ndarray, tol_rel: float, start_row: int = 0) -> dict:
             "monotone": bool(max_inc <= tol_rel * ref), "tol_rel": tol_rel,
             "from_time": None}
 
-
-# -- the pieces --------------------------------------------------------------------------
-
-def storage(cols, info) -> np.ndarray | None:
-    """Σ V_i: the plants' V outputs; for integrator agents (phase_oscillator with omega = 0,
-    y = θ) the storage ½ θ² of ẋ = u, y = x."""
-    V = agent_signal(cols, info, "V")
-    if V is None:
-        if info.plant_model == "phase_oscillator" and info.output == ["theta"] and \
-                all(float(info.pparam("omega", i) or 0.0) == 0.0 for i in range(info.n)):
-            th = agent_signal(cols, info, "theta")
-            return None if th is None else 0.5 * (th[:, :, 0] ** 2).sum(axis=0)
-        return None
-    return V[:, :, 0].sum(axis=0)
-
-
-def _law_signal(cols, info) -> tuple[str, np.ndarray | None]:
-    if info.law == "delayed_tracking":
-        return "r", agent_signal(cols, info, "r")
-    return "+".join(info.output), agent_signal(cols, info, info.output)
-
-
-def _history_ext(y0: np.ndarray, convention: str):
-    if convention == "hold_initial":
-        return y0
-    return None     # zero, and none (the edge term is absent until the first arrival)
-
-
-def lyapunov(cols, info, notes: list[str]) -> tuple[str, np.ndarray] | None:
-    """The law's Lyapunov function on the recorded grid, or None."""
-    law = info.law
-    S = storage(cols, info)
-    t, dt, uniform = _grid(cols, info)
-    scattering = info.scattering_b is not None
-    Vc = agent_signal(cols, info, "Vc")
-    if scattering:
-        if S is None:
-            return None
-        total = S.copy()
-        ch = channel_energies(cols, info)
-        for v in ch.values():
-            total = total + v
-        if Vc is not None:
-            total = total + Vc[:, :, 0].sum(axis=0)
-        return "Σ V_i + Σ V_ch + Σ Vc_i (Theorem 8, (35))", total
-    if law == "nonlinear_sync":
-        if S is None:
-            return None
-        # (26) counts each undirected edge once; both ends hold a mirror copy of its state
-        # (z_ij = −z_ji), so the recorded Vc of the two ends add up to twice V_ji
-        total = S + (0.5 * Vc[:, :, 0].sum(axis=0) if Vc is not None else 0.0)
-        return "Σ V_i + Σ_{(i,j)∈E} V_ji (Theorem 6, (26))", total
-    if law == "spring_damper":
-        q = agent_signal(cols, info, "q")
-        if S is None or q is None:
-            return None
-        K = float(info.cparam("K", 1.0))
-        pot = sum(0.25 * K * e.weight * ((q[e.src - 1] - q[e.dst - 1]) ** 2).sum(axis=1)
-                  for e in info.edges)
-        return "Σ V_i + Σ_e ¼ K w (q_src − q_dst)² (undelayed spring energy)", S + pot
-    if law in ("output_sync", "delayed_tracking"):
-        K = info.cparam("K", 1.0)
-        if isinstance(K, Mapping):
-            if any((e.delay or 0) > 0 for e in info.edges):
-                notes.append("lyapunov: a time-varying K with delays is not covered by Theorems 3–5")
-                return None
-            if S is None:
-                return None
-            return "2 Σ V_i (Theorems 3/4, (15))", 2.0 * S
-        K = float(K)
-        if law == "delayed_tracking":
-            Vr = agent_signal(cols, info, "Vr")
-            if Vr is None:
-                return None
-            base = 2.0 * Vr[:, :, 0].sum(axis=0)
-            label = "2 Σ ½ rᵀMr + K Σ_e w ∫_{t−T}^{t} ‖r_j‖² (§3.3)"
-        else:
-            if S is None:
-                return None
-            base = 2.0 * S
-            label = "2 Σ V_i + K Σ_e w ∫_{t−T}^{t} ‖y_j‖² (Theorem 5, (20))"
-        _, y = _law_signal(cols, info)
-        delays = [e.delay for e in info.edges]
-        if all((d or 0) == 0 for d in delays if d is not None) and None not in delays:
-            if law == "output_sync":
-                label = "2 Σ V_i (Theorem 2, (7))"
-            return label, base
-        if y is None or not uniform or None in delays:
-            notes.append("lyapunov: the in-flight terms need every step recorded, constant "
-                         "delays and the coupled outputs; left out")
-            return label + " without in-flight terms", base
-        ext_conv = info.initial_history
-        total = base.copy()
-        for e in info.edges:
-            d = _rows(e.delay, dt)
-            if d is None:
-                notes.append(f"lyapunov: delay {e.delay} of edge {e.src}->{e.dst} is not a "
-                             "multiple of the recorded step; in-flight term left out")
-                continue
-            a = (y[e.src - 1] ** 2).sum(axis=1)
-            total = total + K * e.weight * dt * _window_sums(a, d, _history_ext(a[0], ext_conv))
-        return label, total
-    if S is not None:
-        return "Σ V_i", S
-    return None
-
-
-def zoh_allowance(cols, info) -> np.ndarray | None:
-    """The energy the zero-order hold itself adds per step, for drift-free agents.
-
-    A point mass (or an integrator) driven by an input u held over a step h gains
-    ΔV = h yᵀu + ½ h² ‖u‖²/m, not h yᵀu: sampling a passive plant is passive only up to
-    ½ h² ‖u‖²/m per step. For these agents the sampled Lyapunov function obeys
-    L(k+1) − L(k) ≤ c Σ_i ½ h² ‖u_i(k)‖²/m_i exactly (c = 2 where L counts 2 Σ V_i), which
-    is the sharp per-step tolerance. Returns that allowance per row (the step from row k
-    to k+1 in entry k), or None when it does not apply.
-    """
-    t, dt, uniform = _grid(cols, info)
-    if not uniform or abs(dt - info.step) > 1e-9 * info.step:
-        return None
-    law = info.law
-    if law == "delayed_tracking":
-        if info.cparam("model", "point_mass") != "point_mass" or info.cparam("sampling", "exact") != "exact":
-            return None
-        w = agent_signal(cols, info, "ubar")
-        m = np.array([float(info.cparam("m", 1.0, i)) for i in range(info.n)])
-    elif info.plant_model == "point_mass":
-        w = agent_signal(cols, info, "u")
-        m = np.array([float(info.pparam("m", i)) for i in range(info.n)])
-    elif info.plant_model == "phase_oscillator" and storage(cols, info) is not None and \
-            agent_signal(cols, info, "V") is None:
-        w = agent_signal(cols, info, "u")
-        m = np.ones(info.n)
-    else:
-        return None
-    if w is None:
-        return None
-    c = 2.0 if law in ("output_sync", "delayed_tracking") and info.scattering_b is None else 1.0
-    return c * 0.5 * dt * dt * ((w ** 2).sum(axis=2) / m[:, None]).sum(axis=0)
-
-
-def channel_energies(cols, info) -> dict[str, np.ndarray]:
-    """V_ch of each scattering channel {i, j} = Ech_j at i + Ech_i at j."""
-    out = {}
-    seen = set()
-    for e in info.edges:
-        i, j = e.src, e.dst
-        key = (min(i, j), max(i, j))
-        if key in seen:
-            continue
-        seen.add(key)
-        a = _find(cols, info.controllers[i - 1], f"Ech_{j}")
-        b = _find(cols, info.controllers[j - 1], f"Ech_{i}")
-        if a is None or b is None:
-            continue
-        out[f"{key[0]}-{key[1]}"] = a[:, 0] + b[:, 0]
-    return out
 
 
 def sync_error(y: np.ndarray) -> np.ndarray:
@@ -469,148 +173,14 @@ def delayed_sync_error(y: np.ndarray, info: AgentsInfo, dt: float) -> np.ndarray
     return err
 
 
-def _masses(info: AgentsInfo, signal: str) -> np.ndarray | None:
-    """m_i of drift-free agents m_i ẏ_i = u_i for the coupled signal, or None."""
-    model = info.plant_model
-    if info.law == "delayed_tracking":
-        if info.cparam("model", "point_mass") != "point_mass" or \
-                info.cparam("sampling", "exact") != "exact":
-            return None
-        return np.array([float(info.cparam("m", 1.0, i)) for i in range(info.n)])
-    if model == "point_mass" and info.output == ["dq"]:
-        return np.array([float(info.pparam("m", i)) for i in range(info.n)])
-    if model == "phase_oscillator" and info.output == ["theta"]:
-        if all(float(info.pparam("omega", i)) == 0.0 for i in range(info.n)):
-            return np.ones(info.n)
-    return None
 
-
-def _balanced(info: AgentsInfo) -> bool:
-    inw = np.zeros(info.n + 1)
-    outw = np.zeros(info.n + 1)
-    for e in info.edges:
-        inw[e.dst] += e.weight
-        outw[e.src] += e.weight
-    return bool(np.allclose(inw, outw, rtol=1e-12, atol=1e-12))
-
-
-def invariant(cols, info, notes: list[str]) -> dict | None:
-    """The conserved quantity of the coupling (drift-free agents) and its consensus value."""
-    t, dt, uniform = _grid(cols, info)
-    law = info.law
-    name, y = _law_signal(cols, info)
-    m = _masses(info, name)
-    if m is None or y is None:
-        return None
-    if y.shape[2] != 1:
-        return None
-    y = y[:, :, 0]
-    delays = [e.delay for e in info.edges]
-    if None in delays:
-        notes.append("invariant: needs constant delays")
-        return None
-    M = float(m.sum())
-    mom = (m[:, None] * y).sum(axis=0)
-    if info.scattering_b is not None:
-        b = float(info.scattering_b)
-        total = mom.copy()
-        flight = np.zeros_like(mom)
-        for e in info.edges:
-            s = _find(cols, info.controllers[e.src - 1], f"s_out_{e.dst}")
-            d = _rows(e.delay, dt)
-            if s is None or d is None or not uniform:
-                notes.append("invariant: the in-flight waves need every step and s_out recorded")
-                flight = None
-                break
-            flight = flight + dt * _window_sums(s[:, 0], d, None)
-        sum_T = sum(float(e.delay) for e in info.edges)
-        predicted = float(mom[0]) / (M + 0.5 * b * sum_T)
-        out = {"quantity": "Σ m_i y_i + √(b/2) Σ_dir ∫_{t−T}^{t} s dτ (waves in flight)",
-               "history": "zero (waves)", "predicted": predicted}
-        if flight is not None:
-            total = mom + math.sqrt(0.5 * b) * flight
-            out["I0"] = _f(total[0])
-            out["max_drift"] = _f(np.abs(total - total[0]).max())
-        out["final"] = [float(v) for v in y[:, -1]]
-        out["max_error"] = _f(np.abs(y[:, -1] - predicted).max())
-        return out
-    if law not in ("output_sync", "delayed_tracking"):
-        return None
-    K = info.cparam("K", 1.0)
-    if isinstance(K, Mapping) or float(info.cparam("sigma", 1)) != 1.0:
-        return None
-    K = float(K)
-    if not _balanced(info):
-        notes.append("invariant: the graph is not balanced; Σ m y is not conserved")
-        return None
-    if info.schedule and any(d > 0 for d in delays):
-        notes.append("invariant: switching with delays is not covered")
-        return None
-    conv = info.initial_history
-    total = mom.copy()
-    exact = uniform
-    extra0 = np.zeros(info.n)       # what the history adds at t = 0, by receiving agent
-    for e in info.edges:
-        d = _rows(e.delay, dt)
-        if d is None or not uniform:
-            exact = False
-            continue
-        src, dst = y[e.src - 1], y[e.dst - 1]
-        if conv == "hold_initial":
-            W = _window_sums(src, d, src[0])
-            extra0[e.dst - 1] += K * e.weight * float(e.delay) * src[0]
-        else:
-            W = _window_sums(src, d, None)
-        total = total + K * e.weight * dt * W
-        if conv == "none" and d > 0:
-            # the receiver's own samples before the first arrival (the edge term is absent)
-            own = np.concatenate([[0.0], np.cumsum(dst)])
-            k = np.minimum(np.arange(y.shape[1]), d)
-            total = total - K * e.weight * dt * own[k]
-            extra0[e.dst - 1] += K * e.weight * dt * own[min(d, y.shape[1])]
-    # one consensus value per weakly connected component of the graph
-    import networkx as nx
-    g = nx.Graph()
-    g.add_nodes_from(range(1, info.n + 1))
-    g.add_edges_from((e.src, e.dst) for e in info.edges)
-    per_agent = np.zeros(info.n)
-    groups = {}
-    for comp in sorted(sorted(c) for c in nx.connected_components(g)):
-        idx = [i - 1 for i in comp]
-        wT = sum(e.weight * float(e.delay) for e in info.edges if e.dst in comp)
-        v = (float((m[idx] * y[idx, 0]).sum()) + float(extra0[idx].sum())) / (float(m[idx].sum()) + K * wT)
-        per_agent[idx] = v
-        groups[",".join(str(i) for i in comp)] = v
-    out = {"quantity": "Σ m_i y_i + K Σ_e w_e ∫_{t−T_e}^{t} y_src dτ (messages in flight)"
-                       + (" − K Σ_e w_e ∫_0^{T_e} y_dst dτ (none)" if conv == "none" else ""),
-           "signal": name, "history": conv}
-    if len(groups) == 1:
-        out["predicted"] = float(per_agent[0])
-    else:
-        out["predicted_groups"] = groups
-        out["predicted_gap"] = float(per_agent.max() - per_agent.min())
-    out["final"] = [float(v) for v in y[:, -1]]
-    out["max_error"] = _f(np.abs(y[:, -1] - per_agent).max())
-    if exact:
-        out["I0"] = _f(total[0])
-        out["max_drift"] = _f(np.abs(total - total[0]).max())
-    if law == "delayed_tracking":
-        q = agent_signal(cols, info, "q")
-        lam = float(info.cparam("lam", 1.0))
-        if q is not None and q.shape[2] == 1:
-            if len(groups) == 1:
-                out["predicted_q"] = float(per_agent[0]) / lam
-            out["final_q"] = [float(v) for v in q[:, -1, 0]]
-            out["max_error_q"] = _f(np.abs(q[:, -1, 0] - per_agent / lam).max())
-    return out
-
-
-def frequency(cols, info) -> dict | None:
-    th = agent_signal(cols, info, "theta")
-    w = agent_signal(cols, info, "dtheta")
+def frequency(run: AgentsRun) -> dict | None:
+    """Agents with a phase θ (and frequency θ̇): how far apart they are and drift."""
+    info, t = run.info, run.t
+    th = run.signal("theta")
+    w = run.signal("dtheta")
     if th is None:
         return None
-    t, dt, _ = _grid(cols, info)
     th = th[:, :, 0]
     arc = th.max(axis=0) - th.min(axis=0)
     out = {"arc_initial": _f(arc[0]), "arc_final": _f(arc[-1]), "arc_max": _f(arc.max())}
@@ -659,7 +229,9 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
     whose records do not reach into the window, has not shown what a verdict claims: its
     verdict is "undetermined" with the reason, never a pass."""
     spec = spec if spec is not None else info.verdict
-    t, dt, _ = _grid(cols, info)
+    run = AgentsRun(cols, info)
+    rule = _law(info).verdict_rule(run)
+    t, dt = run.t, run.dt
     stop = float(info.stop_time) if info.stop_time is not None else float(t[-1])
     reached = float(t[-1]) if reached is None else float(reached)
     signal = _vget(spec, "signal", info.output)
@@ -671,7 +243,7 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
     factor = float(_vget(spec, "diverge_factor", 10.0))
     use_delayed = bool(_vget(spec, "delayed", False))
     expect = _vget(spec, "expect", None)
-    y = agent_signal(cols, info, signal)
+    y = run.signal(signal)
     detail: dict[str, Any] = {"signal": signal, "after": after, "tol": tol, "expect": expect}
     if y is None:
         detail["verdict"] = None
@@ -697,8 +269,7 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
         if ratio > factor:
             diverged = True
             reasons.append(f"energy grew by {ratio:.3g} > {factor:g}")
-    elif finite and info.plant_model != "phase_oscillator":
-        # (phases live on a circle: a growing θ is not a divergence)
+    elif finite and not rule.angles:
         early = np.abs(y[:, ~W]).max() if (~W).any() else np.abs(y[:, :1]).max()
         late = np.abs(y[:, W]).max()
         detail["amplitude_ratio"] = _f(late / max(early, tol))
@@ -707,7 +278,7 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
             reasons.append(f"amplitude grew by {late / max(early, tol):.3g} > {factor:g}")
     # anti-synchronization is a claim only where it is asked for (σ = −1 or expected):
     # otherwise two agents decaying to rest with opposite signs would be labelled so
-    anti = expect == "anti-synchronized" or float(info.cparam("sigma", 1) or 1) == -1.0
+    anti = expect == "anti-synchronized" or rule.anti
     if finite:
         rest = float(np.abs(y[:, W]).max())
         se = sync_error(y)
@@ -747,6 +318,11 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
 
 # -- the entry point ---------------------------------------------------------------------
 
+def _law(info: AgentsInfo) -> type[Controller]:
+    """The plug-in class whose hooks answer (the base class's generic ones for none)."""
+    return info.law if info.law is not None else Controller
+
+
 def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
                     reached: float | None = None) -> dict:
     """All metrics of a run as a JSON-ready dict (see the module docstring). `status` and
@@ -756,27 +332,25 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     cols = as_columns(table)
     if "time" not in cols or cols["time"].size == 0:
         return {"error": "no rows recorded"}
-    t, dt, uniform = _grid(cols, info)
     notes: list[str] = []
+    run = AgentsRun(cols, info, notes)
+    law = _law(info)
+    t, dt = run.t, run.dt
     out: dict[str, Any] = {}
     energy_tol = float(_vget(info.verdict, "energy_tol", info.options.get("energy_tol", 1e-6)))
 
-    S = storage(cols, info)
+    S = run.storage()
     if S is not None:
         out["storage"] = _summary(S)
-    ly = lyapunov(cols, info, notes)
+    ledger = law.energy(run)
     lyap_series = None
-    if ly is not None:
-        label, series = ly
-        start = 0
-        if info.initial_history == "none" and info.law in ("output_sync", "delayed_tracking"):
-            # before every edge has delivered, the graph is not balanced (docs/theory.md §5)
-            Tmax = max((e.delay or 0.0) for e in info.edges) if info.edges else 0.0
-            start = int(np.searchsorted(t, Tmax - 1e-12))
+    if ledger is not None:
+        series = ledger.total
+        start = int(np.searchsorted(t, ledger.from_time - 1e-12)) if ledger.from_time > 0 else 0
         rec = _monotone(series, energy_tol, start)
         rec["from_time"] = _f(t[start])
-        rec["function"] = label
-        allow = zoh_allowance(cols, info)
+        rec["function"] = ledger.function
+        allow = ledger.zoh
         if allow is not None and series.size > 1:
             excess = np.diff(series)[start:] - allow[:-1][start:]
             ref = _scale(series[start:])
@@ -784,12 +358,13 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
             rec["monotone_zoh"] = bool((excess.max() if excess.size else 0.0) <= 1e-12 * ref)
         out["lyapunov"] = rec
         lyap_series = series
-    ch = channel_energies(cols, info)
+    ch = run.channel_energies()
     if ch:
         out["channels"] = {k: {"min": _f(v.min()), "final": _f(v[-1])} for k, v in ch.items()}
         out["channels_min"] = _f(min(v.min() for v in ch.values()))
-    name, y = _law_signal(cols, info)
-    yo = agent_signal(cols, info, info.output)
+    rule = law.verdict_rule(run)
+    name, y = run.coupled()
+    yo = run.signal(info.output)
     if yo is not None and np.all(np.isfinite(yo)):
         se = sync_error(yo)
         out["sync_error"] = {"signal": "+".join(info.output), "initial": _f(se[0]),
@@ -800,22 +375,18 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
             if dse is not None:
                 out["delayed_sync_error"] = {"signal": name if sig is y else "+".join(info.output),
                                              "final": _f(dse[-1])}
-        if float(info.cparam("sigma", 1) or 1) == -1.0:
+        if rule.anti:
             ae = antisync_error(yo, info)
             out["antisync_error"] = {"initial": _f(ae[0]), "final": _f(ae[-1])}
-    fr = frequency(cols, info)
+    fr = frequency(run)
     if fr is not None:
         fr.pop("_spread", None)
         fr.pop("_arc", None)
         out["frequency"] = fr
-    P = agent_signal(cols, info, "p")
-    if P is not None and info.plant_model == "point_mass" and info.law != "delayed_tracking":
-        mom = P[:, :, 0].sum(axis=0)
-        out["momentum"] = {"initial": _f(mom[0]), "final": _f(mom[-1]),
-                           "max_deviation": _f(np.abs(mom - mom[0]).max())}
-    inv = invariant(cols, info, notes)
+    out.update(law.metrics(run))
+    inv = law.invariant(run)
     if inv is not None:
-        out["invariant"] = inv
+        out["invariant"] = {k: v for k, v in inv.items() if not k.startswith("_")}
     v = verdict(cols, info, lyap_series, status=status, reached=reached)
     out["verdict"] = v.get("verdict")
     out["verdict_detail"] = v

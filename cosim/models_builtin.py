@@ -141,6 +141,7 @@ class ModelSpec:
     experiment: dict[str, float]
     units: dict[str, dict[str, int]]
     by_name: dict[str, Variable] = field(default_factory=dict)
+    integrator: dict[str, str] | None = None    # [passivity] integrator, as XML attributes
 
     @property
     def states(self) -> list[Variable]:
@@ -286,7 +287,7 @@ def load_model(folder: Path, params: dict | None = None) -> ModelSpec:
     if not (folder / "model.c").is_file():
         raise _fail(folder / "model.c", "missing (every model folder needs model.toml and model.c)")
     table = read_table(folder)
-    unknown = set(table) - {"model", "experiment", "build", "units", "variable"}
+    unknown = set(table) - {"model", "experiment", "build", "units", "variable", "passivity"}
     if unknown:
         raise _fail(path, f"unknown section(s) {', '.join(sorted(unknown))}")
     params = resolve_params(folder, params)
@@ -420,7 +421,40 @@ def load_model(folder: Path, params: dict | None = None) -> ModelSpec:
                      by_name=by_name)
     for var in ordered:  # resolve now so that a bad dependency fails while loading
         _resolved_depends(spec, var, path)
+    spec.integrator = _integrator(path, table.get("passivity", {}), by_name)
     return spec
+
+
+def _integrator(path: Path, table: dict, by_name: dict[str, Variable]) -> dict[str, str] | None:
+    """[passivity] integrator = {output, input, inertia, requires}: the plant is the
+    drift-free integrator  m ẏ = u  of `output` driven by `input`, with m a parameter name
+    or a number, while the parameters in `requires` have those values. Carried in the
+    model description's vendor annotations, so that metrics read it from the FMU."""
+    if set(table) - {"integrator"}:
+        raise _fail(path, f"[passivity]: unknown key(s) {', '.join(sorted(set(table) - {'integrator'}))}")
+    spec = table.get("integrator")
+    if spec is None:
+        return None
+    if not isinstance(spec, dict) or set(spec) - {"output", "input", "inertia", "requires"} \
+            or not {"output", "input", "inertia"} <= set(spec):
+        raise _fail(path, "[passivity] integrator needs output, input, inertia (and optionally requires)")
+    for role, causality in (("output", "output"), ("input", "input")):
+        if by_name.get(spec[role]) is None or by_name[spec[role]].causality != causality:
+            raise _fail(path, f"[passivity] integrator.{role} = {spec[role]!r} is not an {causality}")
+    inertia = spec["inertia"]
+    if isinstance(inertia, str) and (inertia not in by_name or by_name[inertia].causality != "parameter"):
+        raise _fail(path, f"[passivity] integrator.inertia = {inertia!r} is not a parameter")
+    requires = spec.get("requires", {})
+    if any(k not in by_name or by_name[k].causality != "parameter" for k in requires):
+        raise _fail(path, "[passivity] integrator.requires names parameters only")
+    out = {"output": spec["output"], "input": spec["input"], "inertia": str(inertia)}
+    if requires:
+        out["requires"] = " ".join(f"{k}={_xml_float(float(v))}" for k, v in sorted(requires.items()))
+    return out
+
+
+def _annotation_xml(spec: ModelSpec) -> str | None:
+    return None if spec.integrator is None else f"<Integrator{_attrs(**spec.integrator)}/>"
 
 
 def _derivative_unit(unit: str | None, units: dict) -> str | None:
@@ -636,6 +670,8 @@ def _render_fmi2(spec: ModelSpec, token: str) -> str:
            "  </CoSimulation>"]
     out += _units_xml(spec, "  ")
     out += _header_lines(spec)
+    if _annotation_xml(spec):
+        out.append(f'  <VendorAnnotations><Tool name="cosim">{_annotation_xml(spec)}</Tool></VendorAnnotations>')
     out.append("  <ModelVariables>")
     for var in spec.variables[1:]:  # time is implicit in FMI 2
         out.append(f"    <!-- index {var.vr} -->")
@@ -694,6 +730,8 @@ def _render_fmi3(spec: ModelSpec, token: str) -> str:
     out += [f"    <InitialUnknown{_attrs(valueReference=v.vr, dependencies=_deps(dependencies(spec, v, True)))}/>"
             for v in initial_unknowns(spec)]
     out.append("  </ModelStructure>")
+    if _annotation_xml(spec):
+        out.append(f'  <Annotations><Annotation type="cosim">{_annotation_xml(spec)}</Annotation></Annotations>')
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"
 

@@ -68,6 +68,21 @@ def test_every_scenario_reaches_its_verdict(run, name):
     assert list(out.glob("*.png")), "the scenario's plots were not written"
 
 
+GOLDEN = Path(__file__).resolve().parent / "golden" / "metrics"
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_metrics_are_those_of_the_laws_before_their_move_to_the_plugin_api(run, name):
+    """run.json "metrics" byte for byte as computed when cosim.metrics still held the
+    shipped laws' formulas (tests/golden/metrics/, written by that code): the move of
+    every ledger, invariant and verdict rule into the plug-ins changed no number."""
+    import json
+    _, _, out = run(name)
+    metrics = json.loads((out / "run.json").read_text())["metrics"]
+    got = json.dumps(metrics, indent=1, ensure_ascii=False) + "\n"
+    assert got == (GOLDEN / f"{name}.json").read_text()
+
+
 @pytest.mark.parametrize("name", sorted(SCATTERING))
 def test_scattering_scenarios_reach_their_verdict(run, name):
     cols, meta, _ = run(name)
