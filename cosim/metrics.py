@@ -324,9 +324,10 @@ def _law(info: AgentsInfo) -> type[Controller]:
 
 
 def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
-                    reached: float | None = None) -> dict:
+                    reached: float | None = None, ledger_out: dict | None = None) -> dict:
     """All metrics of a run as a JSON-ready dict (see the module docstring). `status` and
-    `reached` (the simulated time the run got to) tell the verdict what the run showed."""
+    `reached` (the simulated time the run got to) tell the verdict what the run showed.
+    `ledger_out`, when given, receives the law's ledger as columns: time, L and each term."""
     if info is None:
         return {}
     cols = as_columns(table)
@@ -358,6 +359,10 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
             rec["monotone_zoh"] = bool((excess.max() if excess.size else 0.0) <= 1e-12 * ref)
         out["lyapunov"] = rec
         lyap_series = series
+        if ledger_out is not None:
+            ledger_out.update({"time": t, "L": series,
+                               **{k: np.broadcast_to(np.asarray(v, dtype=float), t.shape)
+                                  for k, v in ledger.terms.items()}})
     ch = run.channel_energies()
     if ch:
         out["channels"] = {k: {"min": _f(v.min()), "final": _f(v[-1])} for k, v in ch.items()}

@@ -177,7 +177,8 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
         raise BadInput(f"--out {str(out_dir)!r}: cannot create the results folder: "
                        f"{exc.strerror}") from None
     # a folder reused for another run must not keep the previous run's files
-    for old in ["results.parquet", "run.json", "report.html", *[p.name for p in out_dir.glob("*.png")]]:
+    for old in ["results.parquet", "run.json", "report.html", LEDGER_FILE,
+                *[p.name for p in out_dir.glob("*.png")]]:
         (out_dir / old).unlink(missing_ok=True)
     t_start = time.perf_counter()
     run = {"scenario": _jsonable(raw), "source": plan.source, "seed": plan.scenario.simulation.seed,
@@ -265,6 +266,14 @@ def _install_sigterm(master: Master):
 
 
 METRIC_ROWS = 200_000
+LEDGER_FILE = "energy.parquet"
+
+
+def _write_ledger(path: Path, columns: dict) -> None:
+    """The law's Lyapunov function and each of its terms over the (decimated) record."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    pq.write_table(pa.table({k: np.ascontiguousarray(v, dtype=float) for k, v in columns.items()}), path)
 
 
 def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
@@ -276,7 +285,11 @@ def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
         from .recorder import load_results
         # long runs are decimated for the metrics: memory stays bounded by METRIC_ROWS
         table = load_results(out_dir, None, METRIC_ROWS)
-        return compute_metrics(table, info_from_plan(plan), run["status"], run["time_reached"])
+        ledger: dict = {}
+        metrics = compute_metrics(table, info_from_plan(plan), run["status"], run["time_reached"], ledger)
+        if ledger:
+            _write_ledger(out_dir / LEDGER_FILE, ledger)
+        return metrics
     except Exception as exc:  # noqa: BLE001 - metrics must never lose a run's results
         return {"error": f"metrics failed: {type(exc).__name__}: {exc}"}
 
