@@ -1,5 +1,11 @@
-"""A small FMU driver for the FMU tests of the human-movement plants: one instance (CS or
-ME, FMI 2 or 3) with name-based get/set, state derivatives and captured log messages."""
+"""The one FMU driver of the FMU tests: one instance (CS or ME, FMI 2 or 3) of a plant FMU with
+name-based get/set, state derivatives and captured log messages, driven through fmpy's low-level
+FMI 2 / FMI 3 classes; plus `run_cs`, a fixed-step Co-Simulation loop with zero-order-hold inputs.
+
+    plant = Plant(path, "CS", params={"L": 2.0}, start={"q": 0.5}).initialize()
+    plant.step(0.0, 0.01); q, dq = plant.get("q", "dq"); plant.free()
+
+`messages` holds the logged texts, `log` the same as (status, text) pairs (status 3 = fmiError)."""
 
 from __future__ import annotations
 
@@ -22,13 +28,16 @@ def _unpacked(path):
 class Plant:
     """One FMU instance (CS or ME) with name-based get/set and captured log messages."""
 
-    def __init__(self, path, interface="CS", params=None, instance_name="plant"):
+    def __init__(self, path, interface="CS", params=None, start=None, instance_name="plant", initialize=False):
+        """params, then start values, are set before initialization; initialize=True also
+        initializes (otherwise call `initialize()`, which returns the plant)."""
         unzipdir, md = _unpacked(str(path))
         self.md = md
         self.version = 2 if md.fmiVersion == "2.0" else 3
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.states = [d.variable.derivative.name for d in md.derivatives]
         self.messages: list[str] = []
+        self.log: list[tuple[int, str]] = []
         self.interface = interface
         cls = {(2, "CS"): FMU2Slave, (2, "ME"): FMU2Model, (3, "CS"): FMU3Slave, (3, "ME"): FMU3Model}
         ident = (md.coSimulation if interface == "CS" else md.modelExchange).modelIdentifier
@@ -37,14 +46,22 @@ class Plant:
         if self.version == 2:
             self._callbacks = fmi2CallbackFunctions()
             self._callbacks.logger = fmi2CallbackLoggerTYPE(
-                lambda env, name, status, cat, msg: self.messages.append(msg.decode()))
+                lambda env, name, status, cat, msg: self._record(status, msg))
             self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
             self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
             self.fmu.instantiate(callbacks=self._callbacks)
             self.fmu.setupExperiment(startTime=0.0)
         else:
-            self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.messages.append(msg.decode()))
+            self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self._record(status, msg))
         self.set(**(params or {}))
+        self.set(**(start or {}))
+        if initialize:
+            self.initialize()
+
+    def _record(self, status, message):
+        text = message.decode()
+        self.messages.append(text)
+        self.log.append((int(status), text))
 
     def initialize(self):
         if self.version == 2:
@@ -92,6 +109,32 @@ class Plant:
         except FMICallException:
             pass
         self.fmu.freeInstance()
+
+
+def run_cs(path, stop, comm_step, outputs, params=None, start=None, inputs=None):
+    """Fixed communication steps with zero-order-hold inputs sampled at the start of each step.
+
+    inputs(t) -> {name: value}. Returns (t, Y, U): Y[k] are the outputs at t[k]; U[k] the
+    inputs held on [t[k], t[k+1]).
+    """
+    plant = Plant(path, "CS", params, start, initialize=True)
+    n = int(round(stop / comm_step))
+    t = np.arange(n + 1) * comm_step
+    Y = np.empty((n + 1, len(outputs)))
+    names = list(inputs(0.0)) if inputs else []
+    U = np.zeros((n + 1, len(names)))
+    try:
+        Y[0] = plant.get(*outputs)
+        for k in range(n):
+            if inputs:
+                u = inputs(t[k])
+                U[k] = [u[name] for name in names]
+                plant.set(**u)
+            plant.step(t[k], comm_step)
+            Y[k + 1] = plant.get(*outputs)
+    finally:
+        plant.free()
+    return t, Y, U
 
 
 def defaults(path):

@@ -1,5 +1,6 @@
 """Physics and FMI behaviour of the built-in plant FMUs (pendulum, point_mass,
-phase_oscillator, arm2), driven through fmpy's low-level FMI 2 / FMI 3 classes.
+phase_oscillator, arm2), driven through fmpy's low-level FMI 2 / FMI 3 classes by the shared test driver
+(tests/fmu_driver.py).
 
 Every numerical tolerance below is derived in a comment from the integrator's
 error, so that a wrong equation, a wrong RK4 stage or a broken substep loop
@@ -10,130 +11,16 @@ from __future__ import annotations
 
 import math
 from ctypes import c_double
-from functools import lru_cache
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description, simulate_fmu
+from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime)
-from fmpy.fmi3 import FMU3Model, FMU3Slave
+from fmpy.fmi2 import fmi2LastSuccessfulTime
+
+from fmu_driver import Plant, run_cs
 
 VERSIONS = (2, 3)
-
-
-# ------------------------------------------------------------------ driver
-
-@lru_cache(maxsize=None)
-def _unpacked(path):
-    return extract(str(path)), read_model_description(str(path))
-
-
-class Plant:
-    """One FMU instance (CS or ME) with name-based get/set and captured log messages."""
-
-    def __init__(self, path, interface="CS", params=None, start=None, initialize=True):
-        unzipdir, md = _unpacked(path)
-        self.md = md
-        self.version = 2 if md.fmiVersion == "2.0" else 3
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.states = [d.variable.derivative.name for d in md.derivatives]
-        self.messages: list[tuple[int, str]] = []
-        self.interface = interface
-        ident = (md.coSimulation if interface == "CS" else md.modelExchange).modelIdentifier
-        cls = {(2, "CS"): FMU2Slave, (2, "ME"): FMU2Model, (3, "CS"): FMU3Slave, (3, "ME"): FMU3Model}
-        self.fmu = cls[self.version, interface](guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=ident,
-                                                instanceName="plant")
-        if self.version == 2:
-            def log(env, name, status, category, message):
-                self.messages.append((status, message.decode()))
-            self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = fmi2CallbackLoggerTYPE(log)
-            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            self.fmu.instantiate(callbacks=self._callbacks)
-            self.fmu.setupExperiment(startTime=0.0)
-        else:
-            def log(env, status, category, message):
-                self.messages.append((status, message.decode()))
-            self.fmu.instantiate(logMessage=log)
-        self.set(**(params or {}))
-        self.set(**(start or {}))
-        if initialize:
-            self.initialize()
-
-    def initialize(self):
-        if self.version == 2:
-            self.fmu.enterInitializationMode()
-            self.fmu.exitInitializationMode()
-        else:
-            self.fmu.enterInitializationMode(startTime=0.0)
-            self.fmu.exitInitializationMode()
-        if self.interface == "ME":
-            if self.version == 2:
-                self.fmu.newDiscreteStates()
-            else:
-                self.fmu.updateDiscreteStates()
-            self.fmu.enterContinuousTimeMode()
-
-    def set(self, **values):
-        if values:
-            refs = [self.vr[k] for k in values]
-            if self.version == 2:
-                self.fmu.setReal(refs, list(values.values()))
-            else:
-                self.fmu.setFloat64(refs, list(values.values()))
-
-    def get(self, *names):
-        refs = [self.vr[k] for k in names]
-        return self.fmu.getReal(refs) if self.version == 2 else self.fmu.getFloat64(refs)
-
-    def step(self, t, h):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-    def derivatives(self, x):
-        nx = len(self.states)
-        xs = (c_double * nx)(*x)
-        dx = (c_double * nx)()
-        self.fmu.setContinuousStates(xs, nx)
-        if self.version == 2:
-            self.fmu.getDerivatives(dx, nx)
-        else:
-            self.fmu.getContinuousStateDerivatives(dx, nx)
-        return np.array(dx[:])
-
-    def free(self):
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
-
-
-def run_cs(path, stop, comm_step, outputs, params=None, start=None, inputs=None):
-    """Fixed communication steps with zero-order-hold inputs sampled at the start of each step.
-
-    Returns (t, Y, U): Y[k] are the outputs at t[k]; U[k] the inputs held on [t[k], t[k+1]).
-    """
-    plant = Plant(path, "CS", params, start)
-    n = int(round(stop / comm_step))
-    t = np.arange(n + 1) * comm_step
-    Y = np.empty((n + 1, len(outputs)))
-    names = list(inputs(0.0)) if inputs else []
-    U = np.zeros((n + 1, len(names)))
-    try:
-        Y[0] = plant.get(*outputs)
-        for k in range(n):
-            if inputs:
-                u = inputs(t[k])
-                U[k] = [u[name] for name in names]
-                plant.set(**u)
-            plant.step(t[k], comm_step)
-            Y[k + 1] = plant.get(*outputs)
-    finally:
-        plant.free()
-    return t, Y, U
 
 
 # ---------------------------------------------------- CS (RK4) versus ME (CVode)
@@ -191,7 +78,7 @@ def test_point_mass_and_phase_exact(builtin_fmus):
 # --------------------------------------------------------------- RK4 order
 
 def _final_state(path, h, params, start, stop=10.0, comm=0.5):
-    plant = Plant(path, "CS", dict(params, rk4_step=h), start)
+    plant = Plant(path, "CS", dict(params, rk4_step=h), start).initialize()
     try:
         for k in range(int(round(stop / comm))):
             plant.step(k * comm, comm)
@@ -410,7 +297,7 @@ def test_arm2_matches_mirror(builtin_fmus, version):
         q = rng.uniform(-math.pi, math.pi, 2)
         dq = rng.uniform(-3, 3, 2)
         tau = rng.uniform(-5, 5, 2)
-        plant = Plant(path, "ME", params=p, start={"tau1": tau[0], "tau2": tau[1]})
+        plant = Plant(path, "ME", params=p, start={"tau1": tau[0], "tau2": tau[1]}).initialize()
         try:
             dx = plant.derivatives([q[0], q[1], dq[0], dq[1]])
             M, C, G, P = arm2_terms(p, q, dq)
@@ -440,14 +327,14 @@ def test_arm2_matches_mirror(builtin_fmus, version):
 def test_arm2_hanging_equilibrium(builtin_fmus):
     """Hanging straight down (q = (-pi/2, 0)) is an equilibrium with V = 0; g = 0 makes every
     configuration an equilibrium (horizontal plane)."""
-    plant = Plant(builtin_fmus["arm2", 2], "ME")
+    plant = Plant(builtin_fmus["arm2", 2], "ME").initialize()
     try:
         dx = plant.derivatives([-math.pi / 2, 0.0, 0.0, 0.0])
         assert np.max(np.abs(dx)) < 1e-14
         assert abs(plant.get("V")[0]) < 1e-14
     finally:
         plant.free()
-    plant = Plant(builtin_fmus["arm2", 3], "ME", params={"g": 0.0})
+    plant = Plant(builtin_fmus["arm2", 3], "ME", params={"g": 0.0}).initialize()
     try:
         assert np.max(np.abs(plant.derivatives([0.3, 1.2, 0.0, 0.0]))) == 0.0
     finally:
@@ -472,7 +359,7 @@ def test_state_round_trip_bit_for_bit(builtin_fmus, version):
             out.append(plant.get("q", "dq", "V"))
         return np.array(out)
 
-    plant = Plant(path, "CS", {"d": 0.05}, {"q": 1.2})
+    plant = Plant(path, "CS", {"d": 0.05}, {"q": 1.2}).initialize()
     try:
         run(plant, 0.0, 200)
         state = plant.fmu.getFMUState() if version == 3 else plant.fmu.getFMUstate()
@@ -487,7 +374,7 @@ def test_state_round_trip_bit_for_bit(builtin_fmus, version):
         assert np.array_equal(first, second)
     finally:
         plant.free()
-    other = Plant(path, "CS")  # default parameters: the state carries them
+    other = Plant(path, "CS").initialize()  # default parameters: the state carries them
     try:
         if version == 2:
             other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
@@ -502,7 +389,7 @@ def test_state_round_trip_bit_for_bit(builtin_fmus, version):
                 other.fmu.deSerializeFMUstate(bytes(bad))
             else:
                 other.fmu.deserializeFMUState(bytes(bad))
-        assert any("not a state of this FMU" in m for _, m in other.messages)
+        assert any("not a state of this FMU" in m for m in other.messages)
     finally:
         other.free()
 
@@ -528,13 +415,13 @@ BAD_PARAMETERS = [
 def test_bad_parameters_error_status(builtin_fmus, model, params, text, version):
     """Invalid parameters: exitInitializationMode returns fmiError (3) with one logged error
     naming the parameter; the instance stays usable (no crash, doStep refused, freeable)."""
-    plant = Plant(builtin_fmus[model, version], "CS", params=params, initialize=False)
+    plant = Plant(builtin_fmus[model, version], "CS", params=params)
     try:
         plant.fmu.enterInitializationMode() if version == 2 else plant.fmu.enterInitializationMode(startTime=0.0)
         with pytest.raises(FMICallException) as info:
             plant.fmu.exitInitializationMode()
         assert info.value.status == 3
-        errors = [m for status, m in plant.messages if status == 3]
+        errors = [m for status, m in plant.log if status == 3]
         assert len(errors) == 1 and text in errors[0], plant.messages
         with pytest.raises(FMICallException):
             plant.step(0.0, 0.01)
@@ -566,7 +453,7 @@ def test_variable_communication_steps(builtin_fmus, version):
     steps = rng.uniform(0.0, 0.037, 400)
     steps[::50] = 0.0
     t_end = float(np.sum(steps))
-    plant = Plant(path, "CS", start={"q": 1.3})
+    plant = Plant(path, "CS", start={"q": 1.3}).initialize()
     try:
         t = 0.0
         for h in steps:
@@ -580,7 +467,7 @@ def test_variable_communication_steps(builtin_fmus, version):
         irregular = plant.get("q", "dq")
     finally:
         plant.free()
-    plant = Plant(path, "CS", start={"q": 1.3})
+    plant = Plant(path, "CS", start={"q": 1.3}).initialize()
     try:
         n = 1000
         for k in range(n):
@@ -596,7 +483,7 @@ def test_api_misuse_is_an_error_not_a_crash(builtin_fmus, version):
     """Setting a calculated output, a parameter after initialization, a non-finite input
     (the state blows up: doStep reports it), or a negative step: error status + message."""
     path = builtin_fmus["pendulum", version]
-    plant = Plant(path, "CS")
+    plant = Plant(path, "CS").initialize()
     try:
         with pytest.raises(FMICallException):
             plant.set(V=1.0)
@@ -607,7 +494,7 @@ def test_api_misuse_is_an_error_not_a_crash(builtin_fmus, version):
         plant.set(u=float("inf"))
         with pytest.raises(FMICallException):
             plant.step(0.0, 0.01)
-        text = " | ".join(m for _, m in plant.messages)
+        text = " | ".join(plant.messages)
         for fragment in ("V is calculated", "L cannot be set", "invalid", "became"):
             assert fragment in text, text
     finally:
@@ -616,7 +503,7 @@ def test_api_misuse_is_an_error_not_a_crash(builtin_fmus, version):
 
 def test_me_state_and_derivatives_round_trip(builtin_fmus):
     """ME: set states -> get states/derivatives; nominals are 1; FMU state restores x."""
-    plant = Plant(builtin_fmus["pendulum", 2], "ME", params={"L": 2.0, "d": 0.5}, start={"u": 0.25})
+    plant = Plant(builtin_fmus["pendulum", 2], "ME", params={"L": 2.0, "d": 0.5}, start={"u": 0.25}).initialize()
     try:
         dx = plant.derivatives([0.4, -1.0])
         assert dx == pytest.approx([-1.0, 0.25 + 0.5 - 9.81 / 2.0 * math.sin(0.4)], rel=1e-15)
@@ -640,14 +527,14 @@ def test_me_state_and_derivatives_round_trip(builtin_fmus):
 def test_debug_logging_categories(builtin_fmus, version):
     """Quiet by default; setDebugLogging(logCalls) traces doStep through the FMI logger;
     an unknown category is a warning."""
-    plant = Plant(builtin_fmus["point_mass", version], "CS")
+    plant = Plant(builtin_fmus["point_mass", version], "CS").initialize()
     try:
         plant.step(0.0, 0.01)
         assert plant.messages == []
         plant.fmu.setDebugLogging(True, ["logCalls"])
         plant.step(0.01, 0.01)
-        assert any("doStep(t=0.01" in m for _, m in plant.messages), plant.messages
+        assert any("doStep(t=0.01" in m for m in plant.messages), plant.messages
         plant.fmu.setDebugLogging(True, ["logNothing"])
-        assert any(status == 1 and "logNothing" in m for status, m in plant.messages)
+        assert any(status == 1 and "logNothing" in m for status, m in plant.log)
     finally:
         plant.free()
