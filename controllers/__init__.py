@@ -6,14 +6,14 @@ entry point        class                                      law (docs/theory.m
 output_sync        controllers.output_sync:OutputSync         u_i = K(t) Σ w_ji (σ y_j(t−T_ji) − y_i)
 nonlinear_sync     controllers.nonlinear_sync:NonlinearSync   u_i = Σ w_ji χ(y_j − y_i), static or dynamic χ
 kuramoto           controllers.kuramoto:Kuramoto              u_i = (K/N) Σ w_ji sin(θ_j − θ_i)
-delayed_tracking   controllers.delayed_tracking:DelayedTracking  r-form tracking with delays (§3.3)
+delayed_tracking   controllers.delayed_tracking:DelayedTracking  r-form tracking with delays (60)–(63)
 spring_damper      controllers.spring_damper:SpringDamper     naive delayed virtual spring-damper
 =================  =========================================  ===========================
 
 Every law reads its own plant's output on port ``y`` and the neighbours' (delayed) outputs
 on the multi-port ``nbr``, and writes ``u``. The laws that admit a scattering channel
 (output_sync, nonlinear_sync, kuramoto) implement ``reconstruct`` — the local algebraic
-solve of MODELS.md §3.8 — which `cosim.scattering.ScatteringTransform` calls.
+solve of docs/theory.md §4.1 — which `cosim.scattering.ScatteringTransform` calls.
 
 `controllers.reference` is a small monolithic loop with the master's tick semantics and
 Python plant models, for testing a coupling law without building FMUs.

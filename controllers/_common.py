@@ -1,6 +1,6 @@
 """Pieces shared by the coupling laws: gain schedules, the χ library, the scattering solve.
 
-χ functions (Chopra & Spong §3, MODELS.md §3.4–3.5) act componentwise on the output
+χ functions (Chopra & Spong, properties (i)–(iii) before (24); Theorems 6, 7) act componentwise on the output
 difference z = y_j − y_i and carry their gain: χ(z) = K·f(z).
 
 =============  ===================  =======================================================
@@ -13,7 +13,7 @@ saturation     K clip(z, ±limit)    odd, z χ > 0, non-decreasing (flat beyond 
 cubic          K z³                 odd, z χ > 0, strictly increasing (flat at 0)
 =============  ===================  =======================================================
 
-The scattering solve (MODELS.md §3.8): at an edge end with own output y and incoming wave
+The scattering solve (docs/theory.md §4.1): at an edge end with own output y and incoming wave
 s, find ŷ with  b ŷ + w χ(ŷ − y) = √(2b) s.  For non-decreasing χ with χ(0) = 0 the left
 side is strictly increasing in ŷ, so the root is unique, and it lies between y and c/b
 (c = √(2b) s): at ŷ = y the residual is b y − c, at ŷ = c/b it is w χ(c/b − y), of the

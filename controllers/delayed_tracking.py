@@ -1,4 +1,4 @@
-"""Delay-robust position tracking: Chopra & Spong §4, (60)–(63); Example 3 (B:2849–2907).
+"""Delay-robust position tracking: Chopra & Spong §4, (60)–(63); Example 3 (Fig. 6).
 
 With r_i = q̇_i + λ q_i (60), the preliminary feedback
 
@@ -15,7 +15,7 @@ network — and the receiver forms r_j(t − T_ji) = q̇_j(t − T_ji) + λ q_j(
 
 Plant models (``model``):
     point_mass  m q̈ = τ (M = m, C = G = D = 0): τ = −λ m q̇ + τ̄, so q̇ = −λ q + r, m ṙ = τ̄
-    arm2        the cosim arm2 plant (MODELS.md P5) with its inertia, Coriolis (the
+    arm2        the cosim arm2 plant (docs/models.md) with its inertia, Coriolis (the
                 Christoffel C, Ṁ − 2C skew), gravity G = ∂P/∂q (gravity along −y) and
                 viscous damping D = diag(d1, d2)
 The plant's own parameters are controller parameters here (the controller is a separate
@@ -69,7 +69,7 @@ def arm2_matrices(p: dict, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, n
 
 
 class DelayedTracking(Controller):
-    """r-form tracking with delays: τ̄_i = K Σ_j w_ji (r_j(t − T_ji) − r_i), §3.3."""
+    """r-form tracking with delays: τ̄_i = K Σ_j w_ji (r_j(t − T_ji) − r_i), (63)."""
 
     inputs = {"y": Port("own [q, dq]", size=0),
               "nbr": Port("neighbours' [q, dq], delayed", size=0, multi=True)}

@@ -1,11 +1,11 @@
-"""Kuramoto phase coupling: Chopra & Spong (39), B:2687–2693.
+"""Kuramoto phase coupling: Chopra & Spong (39), §4 "Synchronization of Kuramoto Oscillators".
 
     u_i = (K/N) Σ_{j ∈ N_i} w_ji sin(θ_j − θ_i),     θ̇_i = ω_i + u_i  (plant phase_oscillator)
 
 On the complete graph this is the Kuramoto model. N defaults to the number of agents
 (``n_agents`` of the context), as in (39); set ``N`` to override it. With identical ω
 the law is the static coupling φ = (K/N) sin of Theorem 7 in the rotating frame (41);
-with distinct ω, §3.6(b): frequency synchronization for K above K_inv.
+with distinct ω, (43)–(45) and docs/theory.md §6: frequency synchronization for K above K_inv.
 
 Because sin is odd and every undirected edge appears in both directions with the same
 weight, Σ_i u_i = 0 at every step, so Σ θ̇_i = Σ ω_i exactly (also in sampled time).

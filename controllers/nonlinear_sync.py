@@ -149,7 +149,7 @@ class NonlinearSync(Controller):
 
     # -- scattering (cosim.scattering) -----------------------------------------------------
     def reconstruct(self, t, s_in, y_own, b, weight=1.0, meta=None, source=None):
-        """ŷ with b ŷ + w χ(ŷ − y) = √(2b) s (MODELS.md §3.8)."""
+        """ŷ with b ŷ + w χ(ŷ − y) = √(2b) s (docs/theory.md §4.1)."""
         c = math.sqrt(2.0 * b) * vec(s_in)
         y = vec(y_own)
         w = float(weight)

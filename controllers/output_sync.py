@@ -5,7 +5,7 @@
 The delays T_ji, the weights w_ji and the switching of N_i(t) belong to the network and
 the graph: the law only sees what has been delivered on its ``nbr`` multi-port (a
 `Neighbours` of the currently active edges, each with its weight). σ = −1 couples to the
-negated neighbour outputs, the anti-synchronization law of Example 2 (B:2821–2823):
+negated neighbour outputs, the anti-synchronization law of Example 2 (Fig. 5):
 with two agents u_1 = u_2 = −K(y_1 + y_2).
 
 Parameters
@@ -13,7 +13,7 @@ Parameters
     sigma  +1 (synchronize) or −1 (anti-synchronize)
 
 Scattering: with σ = +1 the law is χ(z) = K(t) w z, whose local solve has the closed
-form ŷ = (√(2b) s + K w y)/(b + K w) (MODELS.md §3.8).
+form ŷ = (√(2b) s + K w y)/(b + K w) (docs/theory.md §4.1).
 """
 
 from __future__ import annotations

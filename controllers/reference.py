@@ -3,7 +3,7 @@
 Use it to test a coupling law (yours or a shipped one) against the theorems without
 building FMUs or starting the orchestrator, and as an independent implementation the
 orchestrator's results can be compared with. It mirrors the master (cosim.master,
-DESIGN.md §4) for one common step h:
+docs/theory.md §1) for one common step h:
 
 * tick 0: plant outputs sampled and sent; due messages delivered; controllers step;
   their outputs sent (waves) and applied to the plants (zero-delay local links);

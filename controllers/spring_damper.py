@@ -1,4 +1,4 @@
-"""The naive delayed virtual spring-damper (RC-10's counter-example; MODELS.md §4).
+"""The naive delayed virtual spring-damper (RC-10's counter-example; docs/theory.md §2).
 
     u_i = Σ_{j ∈ N_i} w_ji [ K (x_j(t − T_ji) − x_i) + B (v_j(t − T_ji) − v_i) ]
 

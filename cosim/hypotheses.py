@@ -1,6 +1,6 @@
 """Which of the graph hypotheses A1–A5 hold, and therefore which theorems apply.
 
-Chopra & Spong (B:2333–2346; MODELS.md §3):
+Chopra & Spong, "Passivity-Based Control of Multi-Agent Systems", §2 (assumptions A1–A5):
 
   A1  weakly connected pointwise in time and balanced (hence strongly connected)
   A2  balanced pointwise in time, and jointly connected across an infinite sequence of
@@ -13,7 +13,7 @@ Chopra & Spong (B:2333–2346; MODELS.md §3):
   Thm 3  linear coupling, switching graph / time-varying K(t)       A1 at every instant
   Thm 4  linear coupling, switching graph / K(t)                    A2
   Thm 5  linear coupling with constant delays (also the r-form      A3
-         tracking law of §3.3)
+         tracking law of §4, (60)–(63))
   Thm 6  nonlinear passive (dynamic) coupling χ, no delays          A4 (stability)
   Thm 7  static nonlinear coupling φ, no delays                     A4 (synchronization)
   Thm 8  scattering channel, dynamic χ, any constant delays         A5 (stability)
@@ -332,10 +332,10 @@ def check_hypotheses(edges_or_schedule, n: int, *, law: str | None = None,
                      "it (delayed position/velocity coupling is not passive); the passive version "
                      "is nonlinear_sync with chi = \"spring_damper\" behind scattering (Theorem 8)")
     if law == "kuramoto":
-        notes.append("Kuramoto (§3.6): identical ω with all |θ_i(0)| ≤ π/4 → Theorem 7 in the "
+        notes.append("Kuramoto (Chopra & Spong §4, (39)–(45)): identical ω with all |θ_i(0)| ≤ π/4 → Theorem 7 in the "
                      "rotating frame (phase sync); distinct ω → frequency sync for K > K_inv")
     if law == "delayed_tracking":
-        notes.append("delayed_tracking is Theorem 5's law on r = q̇ + λq (§3.3): A3 gives "
+        notes.append("delayed_tracking is Theorem 5's law on r = q̇ + λq (Chopra & Spong (60)–(63)): A3 gives "
                      "r_i(t − T_ij) − r_j → 0, hence q_i → q_j and q̇_i → 0")
     return HypothesisReport(n, switching, props, A, th, law, notes)
 
@@ -346,7 +346,7 @@ def _law_of(plugin: str | None) -> str | None:
 
 
 def _kuramoto_notes(plan) -> list[str]:
-    """K_inv and the necessary bound of §3.6 from the plants' ω and initial phases."""
+    """K_inv and the necessary bound of docs/theory.md §6 from the plants' ω and initial phases."""
     notes = []
     try:
         pl = [p for p in plan.plants if p.name in plan.agents["plants"]]
@@ -363,7 +363,7 @@ def _kuramoto_notes(plan) -> list[str]:
         ok = all(abs(t) <= math.pi / 4 + 1e-12 for t in th0)
         notes.append(f"identical ω = {omega[0]:g}: " + ("all |θ_i(0)| ≤ π/4, Theorem 7 gives phase "
                      "synchronization for K > 0" if ok else "some |θ_i(0)| > π/4: the Theorem 7 "
-                     "argument of §3.6(a) does not cover these initial phases"))
+                     "argument (Chopra & Spong, case |θ_i| ≤ π/4, (41)) does not cover these initial phases"))
     else:
         need = N * dw / (2 * (N - 1)) if N > 1 else 0.0
         line = f"distinct ω (spread {dw:g}), initial arc γ0 = {arc:.4g} rad; necessary K ≥ {need:.4g}"
@@ -372,9 +372,9 @@ def _kuramoto_notes(plan) -> list[str]:
             line += f"; sufficient K > K_inv = Δω/sin γ0 = {kinv:.4g}"
             line += f" — K = {K:g}: " + ("frequency sync expected" if K > kinv else
                                          "below the necessary bound: no phase locking" if K < need else
-                                         "between the bounds: not decided by §3.6")
+                                         "between the bounds: not decided by these bounds")
         else:
-            line += "; γ0 ≥ π/2: the invariance argument of §3.6(b) does not apply"
+            line += "; γ0 ≥ π/2: the invariance argument (docs/theory.md §6) does not apply"
         notes.append(line)
     return notes
 

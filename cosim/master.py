@@ -1,6 +1,6 @@
 """The master: integer-tick stepping of plants, network and controllers.
 
-Per macro step k → k+1 (DESIGN.md §3):
+Per macro step k → k+1 (docs/theory.md §1, docs/scenario.md "Jacobi and Gauss-Seidel"):
 
   1. plants due at k step from t_k to t_k + period·h
        Jacobi: every plant steps from the inputs set at t_k; a plant→plant connection

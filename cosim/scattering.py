@@ -1,10 +1,11 @@
-"""Scattering (wave-variable) channels: Chopra & Spong (30)–(35), MODELS.md §3.8.
+"""Scattering (wave-variable) channels: Chopra & Spong (30)–(35), Theorems 8 and 9.
 
 Every undirected edge {i, j} with ``graph.scattering = { b = ... }`` gets a scattering
 block at each end, run inside that agent's controller (a `ScatteringTransform` on its
 `ControllerRuntime`); only wave variables cross the network.
 
-Sign convention (MODELS.md §3.8, fixed by the surviving identities (33) and B:2668).
+Sign convention (docs/theory.md §4.1): the one for which both the channel identity (33) and
+the relation y_is = y_js(t − T_ij) − (φ_isj + φ_jsi(t − T_ij))/b in Theorem 9's proof hold.
 At agent i's end of the edge, with own output y_i, reconstructed neighbour output
 ŷ = y_js and coupling χ = χ_jsi = χ(ŷ − y_i):
 

@@ -1,4 +1,4 @@
-"""The flexible_chain FMU (MODELS.md P9): a hand carrying an n-mass flexible object.
+"""The flexible_chain FMU (Svinin, Goncharenko & Hosoe, eqs. (31)–(34)): a hand carrying an n-mass flexible object.
 
 Checks, each with a tolerance derived in its docstring: FMI validation and simulation of
 both FMI versions and both interfaces; Co-Simulation (RK4) against fmpy's ME with CVode; the
@@ -27,7 +27,7 @@ from scenario_tools import results, write
 
 VERSIONS = (2, 3)
 SIZES = (1, 2, 3, 10)
-M_O, K_O = 3.0, 10.0          # seed object (B:5272-5292)
+M_O, K_O = 3.0, 10.0          # Svinin et al.'s object (Figs. 6-7)
 OMEGA = math.sqrt(K_O / M_O)
 
 
@@ -162,7 +162,7 @@ def linearization(plant, x0=None, eps=1e-3):
 @pytest.mark.parametrize("m_o,k_o", [(M_O, K_O), (0.7, 2.5)])
 def test_clamped_hand_natural_frequencies_formula_42(chain_fmus, n, version, m_o, k_o):
     """With the hand clamped (kinematic drive, xh_in = 0) the chain's natural frequencies are
-    p_k = 2 n omega cos((n - k + 1) pi / (2n + 1)), omega = sqrt(k_o / m_o)  (B:5145-5160).
+    p_k = 2 n omega cos((n - k + 1) pi / (2n + 1)), omega = sqrt(k_o / m_o)  (Svinin et al. (42)).
 
     They come from the FMU's own linearization: A by finite differences of the ME derivatives
     (exact to round-off, the model being linear), the eigenvalues of the stiffness block
@@ -308,7 +308,7 @@ def poly_drive(n, L, T, omega2):
     x_o = L I_tau(2n+3, 2n+3) (regularized incomplete Beta), tau = t/T; the hand follows
     x_h = sum_l C(n+l, n-l) x_o^(2l) / (n omega)^(2l). All coefficients are rational (omega2 =
     omega^2 = k_o/m_o is), so the polynomials are built and evaluated exactly in Fractions: in
-    floating point the degree-(4n+5) monomials lose ~8 digits (cf. MODELS.md on RC-15).
+    floating point the degree-(4n+5) monomials lose ~8 digits (cf. the conditioning note in docs/models.md).
     """
     a = 2 * n + 3
     core = [Fraction((-1) ** j * math.comb(a - 1, j)) for j in range(a)]     # (1 - tau)^(a-1)
@@ -346,7 +346,7 @@ def poly_drive(n, L, T, omega2):
 @pytest.mark.parametrize("n", (1, 3))
 def test_rest_to_rest_kinematic_drive(chain_fmus, n):
     """RC-16: driving the hand with x_h(t) of (51) for the polynomial object motion (49) moves
-    every mass from 0 to L and leaves it at rest after T (B:5162, 5176-5183).
+    every mass from 0 to L and leaves it at rest after T (Svinin et al. (44), (51)).
 
     The hand is sampled at the midpoint of each 1 ms communication step and held (ZOH): this
     is the exact drive plus a 1 kHz sawtooth of amplitude vh h / 2 ~ 2e-5 m, which the chain
@@ -357,7 +357,7 @@ def test_rest_to_rest_kinematic_drive(chain_fmus, n):
     """
     L, T, h = Fraction(1, 5), Fraction(5, 2), 1e-3
     plan = poly_drive(n, L, T, Fraction(10, 3))
-    # (B:5190-5195): x_h(T/2) = L/2 and rest at both ends, exactly
+    # (Svinin et al., the properties after (52)): x_h(T/2) = L/2 and rest at both ends, exactly
     assert plan(T / 2)[:2] == (0.1, 0.1)
     assert plan(0) == (0.0, 0.0, 0.0, 0.0) and plan(T) == (0.2, 0.2, 0.0, 0.0)
     L, T = float(L), float(T)

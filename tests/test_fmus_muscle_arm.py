@@ -1,4 +1,4 @@
-"""The muscle_arm FMU (MODELS.md P6, P7): a planar two-link arm driven by six muscles.
+"""The muscle_arm FMU (Tahara & Luo, §2.1 and the Hill model (56)–(58)): a planar two-link arm driven by six muscles.
 
 Checks, each with a tolerance derived in its docstring: FMI validation and simulation of both
 FMI versions and both interfaces; Co-Simulation (RK4) against fmpy's ME with CVode; the ME
@@ -84,7 +84,7 @@ def hill(alpha, f0, l0, v):
 
 
 def mirror(p, q, dq, u):
-    """Everything the FMU computes, from MODELS.md P6/P7 and the arm equations of P5."""
+    """Everything the FMU computes, from Tahara & Luo (2), (3), (8)/(10), (11)–(12), (18), (57)–(58) and docs/models.md."""
     q1, q2 = q
     l = np.array([complex(v).real for v in lengths(p, q1, q2)])
     W = moment_arms(p, q1, q2)
@@ -154,7 +154,7 @@ def test_validates_and_names_its_variables(arm_fmus):
         assert by["output"] == ["q1", "q2", "dq1", "dq2", "x", "y", "dx", "dy"] + LEN + LDOT + FORCE + \
             ["tau1", "tau2", "K", "V"]
         p = defaults(path)
-        # the [A] placeholder set of MODELS.md P6 is the default
+        # the [A] placeholder set of docs/models.md is the default
         assert (p["L1"], p["L2"], p["M1"], p["M2"], p["Lg1"], p["Lg2"]) == (0.30, 0.33, 2.0, 1.5, 0.15, 0.165)
         assert p["I1"] == pytest.approx(2.0 * 0.09 / 12) and p["I2"] == pytest.approx(1.5 * 0.33**2 / 12)
         assert [p[f"W1[{i}]"] for i in range(1, 7)] == [0.03, -0.03, 0, 0, 0.03, -0.03]
@@ -182,7 +182,7 @@ def test_passive_outputs_have_no_direct_feedthrough(arm_fmus, version):
 def test_simulates_with_fmpy(arm_fmus, version, interface):
     """fmpy's simulate_fmu runs both interfaces with default parameters; internal co-contraction
     only (u = 20 N on every muscle, 1_6 is in the null space of the default W) exerts no torque,
-    so the arm stays at its start posture x0 = (0.0948, 0.4358) m (MODELS.md P6) exactly."""
+    so the arm stays at its start posture x0 = (0.0948, 0.4358) m (docs/models.md) exactly."""
     res = simulate_fmu(str(arm_fmus[version]), fmi_type=interface, stop_time=2.0, output_interval=0.01,
                        start_values={u: 20.0 for u in U}, output=["x", "y", "q1", "K"] + FORCE)
     assert len(res) == 201
@@ -294,7 +294,7 @@ def test_passive_from_saturated_input_to_ldot(arm_fmus, model, geometry):
 
 def test_geometry_moment_arms_vary_with_posture_and_match_the_p6_scale(arm_fmus):
     """With geometry = 1 the default insertion points give moment arms of 2-4 cm at the start
-    posture ("about 2~3 cm", B:4339-4340) with the signs of the [A] set (flexors +, extensors -),
+    posture ("about 2~3 cm", Tahara & Luo, after Fig. 6) with the signs of the [A] set (flexors +, extensors -),
     the muscles at their rest lengths l0 there (to 0.5 mm, the rounding of l0), and W changes
     with posture."""
     plant = Plant(arm_fmus[2], "ME", {"geometry": 1}).initialize()

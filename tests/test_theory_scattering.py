@@ -1,4 +1,4 @@
-"""Scattering channels (Theorems 8, 9; MODELS.md §3.8; docs/theory.md §4)."""
+"""Scattering channels (Chopra & Spong, Theorems 8, 9; docs/theory.md §4)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The shipped Chopra & Spong scenarios end to end: each reaches its verdict and meets the
-pass criteria of MODELS.md §4 (RC-1 … RC-11), run by the orchestrator.
+pass criteria of docs/theory.md §2 (RC-1 … RC-11), run by the orchestrator.
 
 Each run takes a few seconds; runs are shared between the tests of this module.
 """

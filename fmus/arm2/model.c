@@ -1,6 +1,7 @@
 /*
  * arm2: planar two-link arm  M(q) q'' + C(q, q') q' + G(q) + D q' = tau
- * (MODELS.md P5; inertia matrix and Coriolis term as listed there, B:4097-4107)
+ * (the Lagrangian agent of Chopra & Spong (47)-(48); standard two-link inertia matrix and
+ * Coriolis term; end point as in Tahara & Luo (5)-(7))
  *
  *   M11 = I1 + I2 + m1 lc1^2 + m2 (l1^2 + lc2^2 + 2 l1 lc2 cos q2)
  *   M12 = I2 + m2 (lc2^2 + l1 lc2 cos q2)

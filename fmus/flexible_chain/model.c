@@ -1,7 +1,7 @@
 /*
  * flexible_chain: a hand carrying a flexible object modelled as a chain of n
- * masses (MODELS.md P9; Svinin, Goncharenko & Hosoe, B:4973-5619, equations
- * (31)-(34) as reconstructed there, uniform discretization m = m_o/n, k = n k_o).
+ * masses (Svinin, Goncharenko & Hosoe, "Motion Planning of Human-Like Movements ...",
+ * equations (31)-(34), reconstructed (docs/models.md), uniform discretization m = m_o/n, k = n k_o).
  * n is the build parameter BUILD_n (= N_x); see model.toml for the variables.
  *
  *   drive 0:  m_h xh'' = F + k (x_1 - xh)

@@ -1,6 +1,7 @@
 /*
- * muscle_arm: planar two-link arm driven by six muscles (MODELS.md P6, P7;
- * Tahara & Luo, B:4051-4357 and B:4466-4503). See model.toml and docs for the
+ * muscle_arm: planar two-link arm driven by six muscles (Tahara & Luo, "On Dynamic
+ * Control Mechanisms of Musculo-Skeletal System", Sect. 2 and the Hill model (56)-(58)
+ * of Sect. 3). See model.toml and docs for the
  * variables, defaults and their origin.
  *
  *   H(q) q'' + C(q, q') q' + G(q) = tau = W(q) F                  (11), (18)

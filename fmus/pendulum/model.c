@@ -1,4 +1,4 @@
-/* pendulum: q'' + d q' + (g/L) sin q = u   (MODELS.md P4; B:2780-2789) */
+/* pendulum: q'' + d q' + (g/L) sin q = u   (Chopra & Spong (57), Example 2) */
 
 static void model_derivatives(double t, const double *r, const double *x, double *dx) {
     (void)t;

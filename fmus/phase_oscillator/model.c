@@ -1,4 +1,4 @@
-/* phase_oscillator: theta' = omega + u   (MODELS.md P2; B:2687-2722) */
+/* phase_oscillator: theta' = omega + u   (Chopra & Spong (39)-(41)) */
 
 static void model_derivatives(double t, const double *r, const double *x, double *dx) {
     (void)t;

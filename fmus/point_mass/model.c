@@ -1,4 +1,4 @@
-/* point_mass: m q'' = tau   (MODELS.md P3; B:2761-2766) */
+/* point_mass: m q'' = tau   (Chopra & Spong (54), Example 1) */
 
 static void model_derivatives(double t, const double *r, const double *x, double *dx) {
     (void)t;
