@@ -28,6 +28,18 @@ MODELS = sorted(p.name for p in FMUS.iterdir() if (p / "model.toml").is_file())
 
 _SECTION = re.compile(r"(<!-- plant-variables: (?P<model>\w+) -->\n)(?P<body>.*?)(<!-- /plant-variables -->)", re.S)
 _INDEXED = re.compile(r"^(?P<base>[A-Za-z_]\w*)\[(?P<index>\d+)\]$")
+# Descriptions of merged rows X[1..N] (their model.toml entries describe one element each).
+GROUP_DESCRIPTIONS = {
+    ("muscle_arm", "u"): "muscle inputs abar_i = f0 alpha_i (1, 2 shoulder flexor/extensor; 3, 4 elbow "
+                         "flexor/extensor; 5, 6 biarticular flexor/extensor); saturated to [0, abar_max[i]] "
+                         "(muscle_model = 0) or alpha = u/fm0[i] to [0, 1] (muscle_model = 1)",
+    ("muscle_arm", "W1"): "constant shoulder moment arms of muscles 1..6 (row 1 of W; geometry = 0) "
+                          "[A: placeholder set, d = 0.03 m]",
+    ("muscle_arm", "W2"): "constant elbow moment arms of muscles 1..6 (row 2 of W; geometry = 0) "
+                          "[A: placeholder set, d = 0.03 m]",
+    ("muscle_arm", "l0"): "rest lengths (> 0): Hill rate constant b = 0.9 l0 (per s), and the lengths at q_rest "
+                          "when geometry = 0 [A: the default geometry's lengths at (30 deg, 90 deg)]",
+}
 HEADER = "| variable | causality | unit | default | description |\n|---|---|---|---|---|\n"
 
 
@@ -80,6 +92,7 @@ def plant_rows(model: str) -> list[tuple[str, str, str, str, str]]:
             row[0] = f"{m['base']}[{row[6]}..{row[5]}]"
             row[7].append(default)
             row[3] = row[7][0] if len(set(row[7])) == 1 else ", ".join(row[7])
+            row[4] = GROUP_DESCRIPTIONS.get((model, m["base"]), row[4])
             continue
         rows.append([name, kind, unit, default, _describe(entry.get("description", ""))])
         merge = None

@@ -263,7 +263,7 @@ def _random_arm2_params(rng):
 
 
 def test_arm2_skew_symmetry():
-    """Mdot - 2C is skew-symmetric at random states (the passivity property of P5).
+    """Mdot - 2C is skew-symmetric at random states (the passivity property of the Lagrangian agent, Chopra & Spong (47)-(48)).
 
     Mdot comes from a central finite difference of the mirror's M along dq (eps = 1e-6,
     truncation ~eps^2 ~ 1e-12), so the check does not reuse C. Tolerance 1e-7 covers the

@@ -275,7 +275,7 @@ expect = "synchronized"
 
 
 def test_delayed_tracking_of_two_arms_with_gravity(tmp_path):
-    """§3.3 on arm2 FMUs: the preliminary feedback (gravity, Coriolis, damping) leaves the
+    """docs/theory.md §3.3 on arm2 FMUs: the preliminary feedback (gravity, Coriolis, damping) leaves the
     lossless r-dynamics, so the Lyapunov function with the in-flight terms is
     non-increasing and the arms track each other's joint angles despite the delays."""
     from cosim.run import run_scenario
