@@ -1,6 +1,6 @@
 """Pieces shared by the coupling laws: gain schedules, the χ library, the scattering solve.
 
-χ functions (Chopra & Spong, properties (i)–(iii) before (24); Theorems 6, 7) act componentwise on the output
+χ functions (Chopra & Spong (24)–(29), Theorems 6, 7) act componentwise on the output
 difference z = y_j − y_i and carry their gain: χ(z) = K·f(z).
 
 =============  ===================  =======================================================

@@ -5,7 +5,7 @@
   a python-can-remote server on 127.0.0.1 between processes, or a real `socketcan` bus.
 
 A carrier only moves bytes: *when* a value is delivered is decided by the network emulator
-in logical time (docs/carriers.md, docs/scenario.md "Time and rounding"), so results do not depend on the carrier. The common
+in logical time (docs/carriers.md), so results do not depend on the carrier. The common
 interface is in `cosim.carriers.base`; the protocol in `cosim.protocol`.
 """
 
