@@ -1,5 +1,5 @@
 """The shipped Chopra & Spong scenarios end to end: each reaches its verdict and meets the
-pass criteria of MODELS.md §4 (RC-1 … RC-11), run by the orchestrator.
+pass criteria of docs/theory.md §2 (RC-1 … RC-11), run by the orchestrator.
 
 Each run takes a few seconds; runs are shared between the tests of this module.
 """
@@ -291,7 +291,7 @@ expect = "synchronized"
 
 
 def test_delayed_tracking_of_two_arms_with_gravity(tmp_path):
-    """§3.3 on arm2 FMUs: the preliminary feedback (gravity, Coriolis, damping) leaves the
+    """docs/theory.md §3.3 on arm2 FMUs: the preliminary feedback (gravity, Coriolis, damping) leaves the
     lossless r-dynamics, so the Lyapunov function with the in-flight terms is
     non-increasing and the arms track each other's joint angles despite the delays."""
     from cosim.run import run_scenario
