@@ -101,7 +101,7 @@ class DelayedTracking(Controller):
         Vr = run.signal("Vr")
         if Vr is None:
             return None
-        ledger = run.delayed_coupling_ledger("2 Σ ½ rᵀMr + K Σ_e w ∫_{t−T}^{t} ‖r_j‖² (§3.3)",
+        ledger = run.delayed_coupling_ledger("2 Σ ½ rᵀMr + K Σ_e w ∫_{t−T}^{t} ‖r_j‖² (Chopra & Spong §4, (62)–(63))",
                                              2.0 * Vr[:, :, 0].sum(axis=0), float(K))
         m = cls._exact_masses(run)
         ledger.zoh = None if m is None else run.zoh_allowance("ubar", m, factor=2.0)

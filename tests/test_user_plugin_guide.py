@@ -5,7 +5,6 @@ with its traceback."""
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,14 +13,14 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-GUIDE = Path(__file__).resolve().parents[1] / "docs" / "user_guide.md"
+from test_docs_examples import blocks
+
 COSIM = str(Path(sys.executable).with_name("cosim"))     # the console script a user runs
 
 
 def guide_files() -> dict[str, str]:
-    """Every code block of the guide that starts with `# file: NAME`."""
-    blocks = re.findall(r"```\w*\n# file: (\S+)\n(.*?)```", GUIDE.read_text(), re.S)
-    return {name: body for name, body in blocks}
+    """The guide's files (blocks marked `<!-- docs-test: file NAME -->`)."""
+    return dict(blocks("file"))
 
 
 @pytest.fixture
