@@ -64,7 +64,8 @@ def info_from_plan(plan) -> AgentsInfo | None:
         [e.get("delay") for e in a["edges"]]
     edges = [EdgeInfo(e["src"], e["dst"], delay_seconds(d), e.get("weight", 1.0), e.get("active"),
                       a.get("schedule_period")) for e, d in zip(a["edges"], specs)]
-    verdict = sc.verdict.model_dump() if getattr(sc, "verdict", None) is not None else None
+    # only what the scenario sets: [metrics] energy_tol applies where [verdict] has none
+    verdict = sc.verdict.model_dump(exclude_unset=True) if getattr(sc, "verdict", None) is not None else None
     first = pl.get(a["plants"][0])
     defaults, integrator = fmu_plant_facts(first.fmu_path, first.md) if first else ({}, None)
     law = cl[a["controllers"][0]].cls if a["controllers"][0] in cl else None

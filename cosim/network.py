@@ -33,9 +33,12 @@ class LinkStats:
     delay_max: int = 0
 
     def as_dict(self, tick: float) -> dict:
-        mean = self.delay_sum / self.delivered if self.delivered else 0.0
+        """Delivery statistics; the delays are None when nothing was delivered (no mean of
+        nothing)."""
+        seen = self.delivered > 0
         return {"sent": self.sent, "delivered": self.delivered, "dropped": self.dropped,
-                "mean_delay_s": mean * tick, "max_delay_s": self.delay_max * tick}
+                "mean_delay_s": self.delay_sum / self.delivered * tick if seen else None,
+                "max_delay_s": self.delay_max * tick if seen else None}
 
 
 @dataclass

@@ -113,3 +113,10 @@ def test_storage_starting_at_zero_has_no_degenerate_ratios():
     ly = m["lyapunov"]                  # Σ V_i of a user's law: judged against max |L|
     assert ly["max_rel_step_increase"] == pytest.approx(np.diff(V).max() / V.max())
     assert ly["monotone"] is False
+
+
+def test_link_without_deliveries_has_no_mean_delay():
+    from cosim.network import LinkStats
+    assert LinkStats(sent=3, dropped=3).as_dict(1e-3)["mean_delay_s"] is None
+    d = LinkStats(sent=2, delivered=2, delay_sum=300, delay_max=200).as_dict(1e-3)
+    assert d["mean_delay_s"] == pytest.approx(0.15) and d["max_delay_s"] == pytest.approx(0.2)
