@@ -260,11 +260,12 @@ def raw_can(n: int, steps: int, rounds: int):
 
 def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict):
     from cosim.controller import Context
-    from cosim.remote import RemoteControllers
+    from cosim.remote_host import RemoteControllers
     from cosim.runtime import Delivery, Slot
     slots = [Slot("x", 1, "p1")]
-    with RemoteControllers(carrier, f"bench-{carrier}-{n}", options=options, timeout=10) as rc:
-        hosts = [rc.add(f"c{i}", "cosim.carriers.testing_plugins:Echo", {}, slots,
+    with RemoteControllers(carrier, f"bench-{carrier}-{n}", options=options, timeout=10,
+                           plugin_path=[ROOT / "tests"]) as rc:
+        hosts = [rc.add(f"c{i}", "plugins_for_tests:Passthrough", {}, slots,
                         Context(f"c{i}", 0.001, 0.0, 1)) for i in range(n)]
         for h in hosts:
             h.start()

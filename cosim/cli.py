@@ -79,7 +79,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     k = _sub(subs, "controller", "host one plug-in controller as its own process")
     try:
-        from .remote import add_controller_arguments
+        from .controller_cli import add_controller_arguments
         add_controller_arguments(k)
     except ImportError:
         k.add_argument("args", nargs="*")
@@ -214,7 +214,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_controller(args) -> int:
-    from .remote import controller_main
+    from .controller_cli import controller_main
     return controller_main(args)
 
 

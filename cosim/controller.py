@@ -25,16 +25,24 @@ Value types handed to `step`:
   convention "none" (otherwise the convention supplies a value).
 
 Discovery: the entry-point group ``cosim.controllers`` (name → class) or a
-``"module:Class"`` path; see `load_controller_class`.
+``"module:Class"`` path; see `load_controller_class`. A ``module`` is looked up like a
+relative FMU path: in the scenario file's folder, then the current folder, then on
+sys.path — so a ``mylaws.py`` next to the scenario needs no install.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
 import inspect
+import sys
+import threading
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Any, ClassVar, Mapping
+from pathlib import Path
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -120,14 +128,15 @@ class Controller:
         """Called once after the last step, also when the run failed."""
 
 
-def load_controller_class(spec: str, where: str = "controller.plugin") -> type[Controller]:
-    """Resolve an entry-point name or a ``module:Class`` path to a Controller subclass."""
+def load_controller_class(spec: str, where: str = "controller.plugin",
+                          search: Sequence[str | Path] | None = None) -> type[Controller]:
+    """Resolve an entry-point name or a ``module:Class`` path to a Controller subclass.
+
+    `search`: folders where ``module`` is looked up before sys.path (the scenario's folder
+    and the working directory, when a scenario is resolved); see `import_plugin_module`."""
     if ":" in spec:
         module_name, _, attr = spec.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except Exception as exc:  # noqa: BLE001 - any import failure is the user's plug-in
-            raise BadInput(f"{where} = {spec!r}: cannot import module {module_name!r}: {exc}") from exc
+        module = import_plugin_module(module_name, search or (), f"{where} = {spec!r}")
         cls = getattr(module, attr, None)
         if cls is None:
             names = [n for n, v in vars(module).items() if inspect.isclass(v)]
@@ -145,6 +154,67 @@ def load_controller_class(spec: str, where: str = "controller.plugin") -> type[C
     if not (inspect.isclass(cls) and issubclass(cls, Controller)):
         raise BadInput(f"{where} = {spec!r} is not a subclass of cosim.controller.Controller")
     return cls
+
+
+class _PluginFolders(importlib.abc.MetaPathFinder):
+    """The folders plug-ins were loaded from, searched *after* sys.path: a plug-in file may
+    import the modules next to it, while nothing on sys.path is ever shadowed."""
+
+    def __init__(self) -> None:
+        self.folders: list[str] = []
+
+    def find_spec(self, name, path=None, target=None):
+        if path is not None or not self.folders:       # only top-level names
+            return None
+        return importlib.machinery.PathFinder.find_spec(name, list(self.folders))
+
+
+_FOLDERS = _PluginFolders()
+_IMPORT_LOCK = threading.RLock()
+
+
+def import_plugin_module(name: str, search: Sequence[str | Path] = (), where: str = "plugin"):
+    """Import module `name` (dotted), looking for its top-level package in the `search`
+    folders first, then on sys.path. sys.path is not changed; a module imported once stays
+    in sys.modules, so later lookups (with any search list) give the same module object.
+    A module that cannot be found is a BadInput naming the folders searched and the fixes."""
+    top = name.partition(".")[0]
+    folders = list(dict.fromkeys(str(Path(d).resolve()) for d in search))
+    try:
+        with _IMPORT_LOCK:
+            if top not in sys.modules:
+                found = importlib.machinery.PathFinder.find_spec(
+                    top, [d for d in folders if Path(d).is_dir()])
+                if found is not None and found.loader is not None:
+                    _exec_top_level(top, found)
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (name == exc.name or name.startswith(exc.name + ".")):
+            looked = ", ".join(folders + ["sys.path"])
+            raise BadInput(f"{where}: cannot import module {name!r}: not found in {looked}; "
+                           f"put {top}.py next to the scenario file, or install it (pip install) "
+                           "or add its folder to PYTHONPATH") from None
+        raise BadInput(f"{where}: cannot import module {name!r}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - any import failure is the user's plug-in
+        raise BadInput(f"{where}: cannot import module {name!r}: {type(exc).__name__}: {exc}") from exc
+
+
+def _exec_top_level(name: str, spec) -> None:
+    """Import a found top-level module as the import system would (registered before it
+    runs, removed again if it raises), and let it import its neighbours."""
+    locations = spec.submodule_search_locations
+    folder = str(Path(next(iter(locations)) if locations else spec.origin).parent)
+    if folder not in _FOLDERS.folders:
+        _FOLDERS.folders.append(folder)
+    if _FOLDERS not in sys.meta_path:
+        sys.meta_path.append(_FOLDERS)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
 
 
 def available_controllers() -> dict[str, str]:

@@ -1,7 +1,7 @@
 """Controller hosts: where a controller runtime executes, seen from the master.
 
 The master talks to every controller through the same four calls, so an in-process host
-and a remote host (a `cosim controller` process over Zenoh or CAN, cosim.remote) stand in
+and a remote host (a `cosim controller` process over Zenoh or CAN, cosim.remote_host) stand in
 for each other unchanged:
 
     host.start()                       # create the plug-in, call its setup

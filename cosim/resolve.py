@@ -98,6 +98,7 @@ class Plan:
     order: list[str]
     record: list[str]
     agents: dict | None = None
+    plugin_path: list[str] = field(default_factory=list)   # folders searched for module:Class
 
 
 @dataclass
@@ -322,6 +323,8 @@ def resolve(sc: Scenario, source: str | Path = "<scenario>", raw: dict | None = 
 
 def _resolve(sc: Scenario, source: str | Path) -> Plan:
     base = Path(source).parent if source != "<scenario>" else Path.cwd()
+    # plug-ins are found like relative FMU paths: next to the scenario, then here
+    plugin_path = list(dict.fromkeys([str(base.resolve()), str(Path.cwd().resolve())]))
     sim = sc.simulation
     clock = Clock(sim.tick if sim.tick is not None else sim.step)
     step = clock.exact(sim.step, "simulation.step", allow_zero=False)
@@ -354,7 +357,7 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
     controllers: list[ControllerPlan] = []
     for c in ctrl_spec:
         where = f"controller[{c.name}]"
-        cls = load_controller_class(c.plugin, f"{where}.plugin")
+        cls = load_controller_class(c.plugin, f"{where}.plugin", search=plugin_path)
         try:
             params = cls.check_parameters(c.parameters)
         except KeyError as exc:
@@ -407,13 +410,13 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
         c.out_ports.update(c.extra_ports[1])
 
     if sc.network.carrier != "inproc" or sc.network.zenoh or sc.network.can:
-        from .remote import check_options   # the carrier tables, without opening anything
+        from .remote_host import check_options   # the carrier tables, without opening anything
         check_options(sc.network)
     order = _plant_order(sc, plants, links)
     record = _record_list(sc, plants, controllers)
     _check_verdict(sc, agents, record)
     return Plan(sc, str(source), clock, step, stop, sim.start_time, plants, controllers, links,
-                order, record, agents)
+                order, record, agents, plugin_path)
 
 
 def _attach_scattering(c: ControllerPlan, agents: dict, where: str) -> None:

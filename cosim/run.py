@@ -133,7 +133,7 @@ def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | 
     `<out>/controllers/`)."""
     if carrier == "inproc":
         return [InProcessHost(make_runtime(plan, c)) for c in plan.controllers], None
-    from .remote import make_remote_hosts   # noqa: PLC0415 - carriers load only when asked for
+    from .remote_host import make_remote_hosts   # noqa: PLC0415 - carriers load only when asked for
     return make_remote_hosts(plan, carrier, make_runtime, out_dir)
 
 

@@ -19,7 +19,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .controller import Context, Controller, Neighbours, Port
-from .errors import RunFailure
+from .errors import RunFailure, traceback_text
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,8 @@ class ControllerRuntime:
             self.controller.setup(self.context)
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plug-in's fault, reported as such
             raise RunFailure(f"controller {self.name!r} raised in setup: "
-                             f"{type(exc).__name__}: {exc}", component=self.name) from exc
+                             f"{type(exc).__name__}: {exc}", component=self.name,
+                             traceback=traceback_text(exc)) from exc
 
     def teardown(self) -> None:
         if self.controller is not None:
@@ -155,7 +156,8 @@ class ControllerRuntime:
             raise
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - sys.exit in a plug-in is a fault too
             raise RunFailure(f"controller {self.name!r} raised at t = {t:g} s: "
-                             f"{type(exc).__name__}: {exc}", component=self.name, time=t) from exc
+                             f"{type(exc).__name__}: {exc}", component=self.name, time=t,
+                             traceback=traceback_text(exc)) from exc
         outputs = self._check(t, raw)
         for tr in self.transforms:
             tr.after_step(self, t, inputs, outputs)

@@ -9,8 +9,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+import cosim.run as run_mod
+
 ROOT = Path(__file__).resolve().parents[1]
-run_mod = pytest.importorskip("cosim.run")
 
 
 def test_bus_delay_and_statistics_in_a_run(tmp_path):

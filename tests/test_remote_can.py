@@ -6,18 +6,18 @@ frames counted, never delivered."""
 from __future__ import annotations
 
 import os
-import time
 
 import can
 import numpy as np
 import pytest
 
+from carrier_tools import bit_identical, deliveries, mixer_case, wait_until
 from cosim.carriers.can import node_of
-from cosim.carriers.testing_plugins import bit_identical, deliveries, mixer_case
 from cosim.controller import Context
 from cosim.protocol import Timeouts
-from cosim.remote import RemoteControllers
+from cosim.remote_host import RemoteControllers
 from cosim.runtime import Delivery, Slot
+from plugins_for_tests import TESTS
 
 from test_remote_zenoh import inproc_outputs
 
@@ -28,7 +28,8 @@ def run_case(options, spawn="process", names=("c1",), n=80):
     case = mixer_case()
     plugin, params, slots, ctx, sizes = case
     ds = {nm: deliveries(slots, n, seed=i + 10) for i, nm in enumerate(names)}
-    with RemoteControllers("can", f"eq-{len(names)}", options=options, timeouts=TIMEOUTS) as rc:
+    with RemoteControllers("can", f"eq-{len(names)}", options=options, timeouts=TIMEOUTS,
+                           plugin_path=[TESTS]) as rc:
         hosts = {nm: rc.add(nm, plugin, params, slots, Context(**{**ctx.__dict__, "name": nm}),
                             sizes=sizes, spawn=spawn) for nm in names}
         for h in hosts.values():
@@ -69,8 +70,8 @@ def test_scaled_integer_encoding_quantizes_by_the_scale():
     opts = {"encoding": "scaled", "bits": 16, "scale": 1e-3}
     rng = np.random.default_rng(5)
     xs = rng.uniform(-20, 20, 60)
-    with RemoteControllers("can", "scaled", options=opts, timeouts=TIMEOUTS) as rc:
-        h = rc.add("c1", "cosim.carriers.testing_plugins:Echo", {}, slots, Context("c1", 0.01, 0.0, 1))
+    with RemoteControllers("can", "scaled", options=opts, timeouts=TIMEOUTS, plugin_path=[TESTS]) as rc:
+        h = rc.add("c1", "plugins_for_tests:Passthrough", {}, slots, Context("c1", 0.01, 0.0, 1))
         h.start()
         err = []
         for k, x in enumerate(xs):
@@ -87,8 +88,9 @@ def test_scaled_integer_encoding_quantizes_by_the_scale():
 def test_corrupt_and_unknown_frames_are_counted_not_delivered(impl):
     from can_remote import RemoteBus
     slots = [Slot("x", 1, "p1")]
-    with RemoteControllers("can", "hostile", options={"server_impl": impl}, timeouts=TIMEOUTS) as rc:
-        h = rc.add("c1", "cosim.carriers.testing_plugins:Echo", {}, slots, Context("c1", 0.01, 0.0, 1))
+    with RemoteControllers("can", "hostile", options={"server_impl": impl}, timeouts=TIMEOUTS,
+                           plugin_path=[TESTS]) as rc:
+        h = rc.add("c1", "plugins_for_tests:Passthrough", {}, slots, Context("c1", 0.01, 0.0, 1))
         h.start()
         seg = f"{rc.carrier.server_url}/{rc.carrier.prefix}.c1"     # the controller's segment
         intruder = RemoteBus(seg)
@@ -109,7 +111,10 @@ def test_corrupt_and_unknown_frames_are_counted_not_delivered(impl):
                     intruder.send(can.Message(arbitration_id=0x1E010000 | (node_of("c1") ^ 0x5555),
                                               data=bytes(8), is_extended_id=True))
                 assert h.collect()["y"].tolist() == [float(k)]
-            time.sleep(0.2)
+            counted = lambda: (lambda c: c["unknown_frame"] >= 1 and c["corrupt_frame"] >= 1
+                               and c["corrupt_message"] >= 1 and c["unknown_sender"] >= 1)(
+                rc.carrier.counters.as_dict())
+            wait_until(counted, 10.0, "the orchestrator counting the intruder's frames")
             h.submit(40, 0.4, Delivery([np.array([1.0])], [True]))
             assert h.collect()["y"].tolist() == [1.0]
         finally:
@@ -120,17 +125,12 @@ def test_corrupt_and_unknown_frames_are_counted_not_delivered(impl):
 
 
 def _vcan() -> str | None:
-    for ch in ("vcan0", "can0"):
-        if os.path.exists(f"/sys/class/net/{ch}"):
-            try:
-                can.Bus(interface="socketcan", channel=ch).shutdown()
-                return ch
-            except Exception:  # noqa: BLE001
-                continue
-    return None
+    """The first SocketCAN interface present; opening it must then work (or the test fails)."""
+    return next((ch for ch in ("vcan0", "can0") if os.path.exists(f"/sys/class/net/{ch}")), None)
 
 
-@pytest.mark.skipif(_vcan() is None, reason="no SocketCAN channel (vcan0/can0) on this machine")
+@pytest.mark.skipif(_vcan() is None, reason="no vcan0/can0 interface on this machine "
+                                            "(create one: ip link add dev vcan0 type vcan)")
 def test_socketcan_channel():
     hosts = run_case({"interface": "socketcan", "channel": _vcan()}, n=30)
     assert all(h.process.returncode == 0 for h in hosts.values())

@@ -11,8 +11,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+import cosim.run as run_mod
+from plugins_for_tests import TESTS
+
 ROOT = Path(__file__).resolve().parents[1]
-run_mod = pytest.importorskip("cosim.run")
 
 
 def run(scenario: str, out: Path, carrier: str, extra=()):
@@ -38,9 +40,10 @@ def test_inproc_zenoh_and_can_give_identical_results(tmp_path, scenario, stop):
 
 
 @pytest.mark.parametrize("carrier", ["zenoh", "can"])
-def test_a_killed_controller_process_fails_the_run_and_keeps_the_rows(tmp_path, carrier):
+def test_a_killed_controller_process_fails_the_run_and_keeps_the_rows(tmp_path, carrier, monkeypatch):
+    monkeypatch.chdir(TESTS)          # the processes find plugins_for_tests in the working folder
     res = run("ex1_point_masses.toml", tmp_path / carrier, carrier,
-              ["simulation.stop_time=3", "agents.controller.plugin=cosim.carriers.testing_plugins:FaultySync",
+              ["simulation.stop_time=3", "agents.controller.plugin=plugins_for_tests:FaultySync",
                'agents.controller.parameters={K = 1.0, at = 1.0, mode = "kill"}'])
     assert res.status == "failed"
     err = res.run["error"]

@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,13 +16,18 @@ import pytest
 from cosim.controller import Context
 from cosim.errors import RunFailure
 from cosim.protocol import Timeouts
-from cosim.remote import RemoteControllers
+from cosim.remote_host import RemoteControllers
 from cosim.runtime import Delivery, Slot
+from plugins_for_tests import TESTS
 
-ROOT = Path(__file__).resolve().parents[1]
 SLOTS = [Slot("x", 1, "p1")]
 CARRIERS = ["zenoh", "can"]
-P = "cosim.carriers.testing_plugins:"
+P = "plugins_for_tests:"
+
+
+def remote(carrier, run_id, **kw) -> RemoteControllers:
+    """RemoteControllers whose controller processes find the tests' plug-ins."""
+    return RemoteControllers(carrier, run_id, plugin_path=[TESTS], **kw)
 
 
 def fast(step=5.0, connect=30.0, idle=10.0):
@@ -50,7 +54,7 @@ def alive(pid: int) -> bool:
 
 @pytest.mark.parametrize("carrier", CARRIERS)
 def test_controller_process_killed_mid_run(carrier):
-    with RemoteControllers(carrier, "killed", timeouts=fast()) as rc:
+    with remote(carrier, "killed", timeouts=fast()) as rc:
         h = rc.add("c1", P + "Dies", {"at": 0.05}, SLOTS, Context("c1", 0.01, 0.0, 1))
         h.start()
         t0 = time.monotonic()
@@ -65,7 +69,7 @@ def test_controller_process_killed_mid_run(carrier):
 @pytest.mark.parametrize("carrier", CARRIERS)
 def test_controller_that_hangs_times_out(carrier):
     t_close = None
-    with RemoteControllers(carrier, "hangs", timeouts=fast(step=1.5)) as rc:
+    with remote(carrier, "hangs", timeouts=fast(step=1.5)) as rc:
         h = rc.add("c1", P + "Hang", {"at": 0.03}, SLOTS, Context("c1", 0.01, 0.0, 1))
         h.start()
         t0 = time.monotonic()
@@ -80,7 +84,7 @@ def test_controller_that_hangs_times_out(carrier):
 
 @pytest.mark.parametrize("carrier", CARRIERS)
 def test_controller_that_raises(carrier):
-    with RemoteControllers(carrier, "raises", timeouts=fast()) as rc:
+    with remote(carrier, "raises", timeouts=fast()) as rc:
         h = rc.add("c1", P + "Raises", {"at": 0.05}, SLOTS, Context("c1", 0.01, 0.0, 1))
         h.start()
         with pytest.raises(RunFailure, match="deliberate failure at t = 0.05") as e:
@@ -90,7 +94,7 @@ def test_controller_that_raises(carrier):
 
 
 def test_controller_that_raises_in_setup_or_cannot_be_imported():
-    with RemoteControllers("zenoh", "setup", timeouts=fast()) as rc:
+    with remote("zenoh", "setup", timeouts=fast()) as rc:
         h = rc.add("c1", P + "RaisesInSetup", {}, SLOTS, Context("c1", 0.01, 0.0, 1))
         g = rc.add("c2", "no_such_module:Thing", {}, SLOTS, Context("c2", 0.01, 0.0, 1),
                    outputs={"y": 1})
@@ -100,7 +104,7 @@ def test_controller_that_raises_in_setup_or_cannot_be_imported():
         with pytest.raises(RunFailure, match="cannot import module 'no_such_module'") as e:
             g.start()
         assert e.value.component == "c2"
-    with RemoteControllers("zenoh", "wrongsize", timeouts=fast()) as rc:
+    with remote("zenoh", "wrongsize", timeouts=fast()) as rc:
         h = rc.add("c1", P + "WrongSize", {}, SLOTS, Context("c1", 0.01, 0.0, 1))
         h.start()
         with pytest.raises(RunFailure, match="output 'y' has 2 values"):
@@ -109,7 +113,7 @@ def test_controller_that_raises_in_setup_or_cannot_be_imported():
 
 @pytest.mark.parametrize("carrier", CARRIERS)
 def test_controller_that_never_connects(carrier):
-    with RemoteControllers(carrier, "absent", timeouts=fast(connect=1.0)) as rc:
+    with remote(carrier, "absent", timeouts=fast(connect=1.0)) as rc:
         h = rc.add("c1", P + "Echo", {}, SLOTS, Context("c1", 0.01, 0.0, 1), spawn="none")
         t0 = time.monotonic()
         with pytest.raises(RunFailure, match=r"'c1' did not connect within 1 s .*start it with: "
@@ -119,17 +123,16 @@ def test_controller_that_never_connects(carrier):
 
 
 def test_spawned_process_that_dies_before_connecting_is_reported():
-    with RemoteControllers("zenoh", "noboot", timeouts=fast(), python="/bin/false") as rc:
+    with remote("zenoh", "noboot", timeouts=fast(), python="/bin/false") as rc:
         h = rc.add("c1", P + "Echo", {}, SLOTS, Context("c1", 0.01, 0.0, 1))
         with pytest.raises(RunFailure, match="process exited with exit code 1"):
             h.start()
 
 
 def _stand_in(carrier, spawn="process", n=2, idle=3.0):
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, "-m", "cosim.carriers.testing_plugins", "orchestrate",
+    return subprocess.Popen([sys.executable, str(TESTS / "carrier_tools.py"), "orchestrate",
                              "--carrier", carrier, "--n", str(n), "--idle", str(idle), "--spawn", spawn],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True)
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
 def _line(p, timeout=60.0):
@@ -188,7 +191,7 @@ def test_orchestrator_killed_a_hand_started_controller_leaves_within_the_timeout
 def test_carrier_tables_are_checked_before_anything_opens():
     from types import SimpleNamespace
     from cosim.errors import BadInput
-    from cosim.remote import check_options
+    from cosim.remote_host import check_options
     ok = SimpleNamespace(timeout=10.0, zenoh={"spawn": False, "run_id": "lab", "connect_timeout": 5},
                          can={"fd": True, "encoding": "scaled", "bits": 12, "scale": 0.01})
     check_options(ok)

@@ -8,15 +8,15 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
-zenoh = pytest.importorskip("zenoh")
-
-from cosim.carriers.testing_plugins import bit_identical, deliveries, mixer_case  # noqa: E402
-from cosim.controller import Context, load_controller_class  # noqa: E402
-from cosim.host import InProcessHost  # noqa: E402
-from cosim.protocol import Kind, TickCodec, Timeouts, pack_json, pack_output  # noqa: E402
-from cosim.remote import RemoteControllers  # noqa: E402
-from cosim.runtime import ControllerRuntime, Delivery, Slot  # noqa: E402
+from carrier_tools import bit_identical, deliveries, mixer_case, wait_until
+from cosim.controller import Context, load_controller_class
+from cosim.host import InProcessHost
+from cosim.protocol import Kind, TickCodec, Timeouts, pack_json, pack_output
+from cosim.remote_host import RemoteControllers
+from cosim.runtime import ControllerRuntime, Delivery, Slot
+from plugins_for_tests import TESTS
 
 TIMEOUTS = Timeouts(step=10.0, connect=60.0, setup=60.0, idle=20.0, heartbeat=0.5, stop=5.0)
 
@@ -40,7 +40,7 @@ def test_remote_hosts_equal_in_process_bit_for_bit_and_compute_in_parallel():
     names = ["c1", "c2", "c3"]
     ds = {n: deliveries(slots, 150, seed=i) for i, n in enumerate(names)}
     ref = {n: inproc_outputs(case, ds[n], n) for n in names}
-    with RemoteControllers("zenoh", "equivalence", timeouts=TIMEOUTS) as rc:
+    with RemoteControllers("zenoh", "equivalence", timeouts=TIMEOUTS, plugin_path=[TESTS]) as rc:
         hosts = {n: rc.add(n, plugin, params, slots, Context(**{**ctx.__dict__, "name": n}),
                            sizes=sizes, spawn="process" if n != "c3" else "thread") for n in names}
         for h in hosts.values():
@@ -73,13 +73,20 @@ def _foreign_session(endpoint: str):
 
 def test_foreign_publisher_on_the_run_keys_is_ignored_and_counted():
     slots = [Slot("x", 1, "p1")]
-    with RemoteControllers("zenoh", "foreign", timeouts=TIMEOUTS) as rc:
-        h = rc.add("c1", "cosim.carriers.testing_plugins:Echo", {}, slots, Context("c1", 0.01, 0.0, 1))
+    with RemoteControllers("zenoh", "foreign", timeouts=TIMEOUTS, plugin_path=[TESTS]) as rc:
+        h = rc.add("c1", "plugins_for_tests:Passthrough", {}, slots, Context("c1", 0.01, 0.0, 1))
         h.start()
         s = _foreign_session(rc.carrier.endpoints[0])
+        c = rc.carrier.counters
         try:
             up, down = "cosim/foreign/ctl/c1/up", "cosim/foreign/ctl/c1/down"
-            time.sleep(0.5)                           # routes to the new peer
+
+            def probe_arrived():                      # the route to the new peer is up
+                s.put(up, b"probe")
+                time.sleep(0.05)
+                return c.malformed > 0
+            wait_until(probe_arrived, 10.0, "a foreign publication reaching the orchestrator")
+            base = c.as_dict()
             wrong = rc.session ^ 0xFFFF
             for k in range(60):
                 h.submit(k, k * 0.01, Delivery([np.array([float(k)])], [True]))
@@ -94,13 +101,17 @@ def test_foreign_publisher_on_the_run_keys_is_ignored_and_counted():
                                                     Delivery([np.array([5.0])], [True])))
                     s.put(down, TickCodec([1]).pack(0, rc.session, 1, 0, 0.0,           # replayed seq
                                                     Delivery([np.array([5.0])], [True])))
-                    time.sleep(0.3)
+                    wait_until(lambda: (c.malformed > base["malformed"]
+                                        and c.wrong_session > base["wrong_session"]
+                                        and c.unknown_sender >= base["unknown_sender"] + 2
+                                        and c.out_of_order > base["out_of_order"]),
+                               10.0, "the orchestrator counting the foreign messages")
                 out = h.collect()
                 assert out["y"].tolist() == [float(k)]
         finally:
             s.close()
-        c = rc.carrier.counters
-        assert c.malformed >= 1 and c.wrong_session >= 1 and c.unknown_sender >= 2 and c.out_of_order >= 1
+        assert c.malformed > base["malformed"] and c.wrong_session >= 1
+        assert c.unknown_sender >= 2 and c.out_of_order >= 1
         assert h.ticks == 60
 
 
@@ -108,8 +119,8 @@ def test_hand_started_controller_and_the_command_to_start_it(capsys):
     import subprocess
     import sys
     slots = [Slot("x", 1, "p1")]
-    with RemoteControllers("zenoh", "byhand", timeouts=TIMEOUTS) as rc:
-        h = rc.add("c1", "cosim.carriers.testing_plugins:Echo", {}, slots, Context("c1", 0.01, 0.0, 1),
+    with RemoteControllers("zenoh", "byhand", timeouts=TIMEOUTS, plugin_path=[TESTS]) as rc:
+        h = rc.add("c1", "plugins_for_tests:Passthrough", {}, slots, Context("c1", 0.01, 0.0, 1),
                    spawn="none")
         cmd = rc.command("c1")
         assert cmd[:2] == ["cosim", "controller"] and "--run" in cmd and "byhand" in cmd

@@ -37,6 +37,7 @@ from can_remote.server import RemoteServer, RemoteServerProtocol
 from can_remote.websocket import WebSocket, get_accept_key
 
 from ..errors import RunFailure
+from ..supervise import parent_alive, set_parent_death_signal, spawn, stop_process
 
 log = logging.getLogger(__name__)
 
@@ -355,16 +356,7 @@ class CanRemoteServer:
             argv += ["--single-channel", self.single_channel]
         if self.relay:
             argv += ["--relay"]
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        out = open(self.log_path, "wb") if self.log_path else subprocess.DEVNULL
-        try:
-            self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out,
-                                         stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        finally:
-            if self.log_path:
-                out.close()
+        self.proc = spawn(argv, log_path=self.log_path)
         try:
             _wait_port(self.host, self.port, self.proc, timeout)
         except BaseException:
@@ -374,15 +366,8 @@ class CanRemoteServer:
 
     def stop(self) -> None:
         p, self.proc = self.proc, None
-        if p is None:
-            return
-        if p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(3.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5.0)
+        if p is not None:
+            stop_process(p, grace=3.0)
 
     def __enter__(self) -> "CanRemoteServer":
         return self.start() if self.proc is None else self
@@ -404,10 +389,9 @@ def can_remote_server(host: str = "127.0.0.1", port: int = 0, single_channel: st
 
 
 def _watch_parent(parent: int) -> None:
-    while True:
+    while parent_alive(parent):
         time.sleep(0.5)
-        if os.getppid() != parent:
-            os._exit(0)
+    os._exit(0)
 
 
 def main(argv=None) -> int:
@@ -424,14 +408,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(message)s")
     if a.parent_pid:
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
-                import signal
-                ctypes.CDLL(None).prctl(1, signal.SIGTERM, 0, 0, 0)   # PR_SET_PDEATHSIG
-            except (OSError, AttributeError):
-                pass
-        if os.getppid() != a.parent_pid:
+        if not set_parent_death_signal(a.parent_pid):
             return 0
         threading.Thread(target=_watch_parent, args=(a.parent_pid,), daemon=True).start()
     srv = Relay(a.host, a.port, a.single_channel) if a.relay else PathRemoteServer(a.host, a.port, a.single_channel)

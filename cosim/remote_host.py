@@ -1,6 +1,6 @@
-"""Controllers in their own processes: the master-side `RemoteHost` and `cosim controller`.
+"""Controllers in their own processes, seen from the orchestrator: `RemoteControllers`.
 
-Orchestrator side (one `RemoteControllers` per run and carrier)::
+One `RemoteControllers` per run and carrier is the master's protocol engine::
 
     with RemoteControllers("zenoh", run_id, options=scenario.network.zenoh,
                            timeout=scenario.network.timeout, log_dir=out / "controllers") as remote:
@@ -10,31 +10,22 @@ Orchestrator side (one `RemoteControllers` per run and carrier)::
 
 `add` starts the process at once (`spawn="process"`, the default), so every controller
 imports and connects while the master prepares the others; `start` waits for its
-handshake. `spawn="none"` expects a process a user starts by hand (another terminal or
-machine) with the command `remote.command(name)` prints; `spawn="thread"` serves it from
-a thread of this process (tests, or the in-process CAN `virtual` bus).
-
-Controller side: `cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run RUN
---name c1` (`controller_main`) connects, says HELLO, receives CONFIG — the plug-in spec,
-parameters, slots, context, port sizes and transforms, i.e. everything to build the very
-same `ControllerRuntime` the in-process host would build — and then serves ticks until
-STOP. It leaves on its own when the orchestrator vanishes: its parent process died
-(`prctl(PR_SET_PDEATHSIG)` and a parent-pid watch), the orchestrator's liveliness token
-dropped (Zenoh), or nothing was heard for `idle` seconds (the master sends heartbeats).
+handshake (HELLO → CONFIG → READY, cosim.controller_server). `spawn="none"` expects a
+process a user starts by hand (another terminal or machine) with the command
+`remote.command(name)` prints; `spawn="thread"` serves it from a thread of this process
+(tests, or the in-process CAN `virtual` bus). A fault of a controller (its exception,
+its process's exit, a tick not answered within `network.timeout`, the carrier's report
+that it is gone) becomes a `RunFailure` naming it; `close()` stops every controller and
+reaps every process it spawned (cosim.supervise). `make_remote_hosts` builds the hosts of
+a run plan, `check_options` validates the carrier tables without opening anything.
 """
 
 from __future__ import annotations
 
 import argparse
 import atexit
-import ctypes
 import dataclasses
-import importlib
-import os
 import secrets
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -44,24 +35,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .carriers.base import MasterCarrier, PeerInfo
 from .controller import Context, load_controller_class
 from .errors import BadInput, CosimError, RunFailure
 from .host import ControllerHost
-from .protocol import (MASTER_ID, VERSION, Kind, Message, OutputLayout, Timeouts, new_session_id,
-                       newer, same)
-from .runtime import ControllerRuntime, Delivery, Slot, resolved_ports
-from .carriers.base import ControllerCarrier, MasterCarrier, PeerInfo
-
-EXIT_OK = 0
-EXIT_FAILED = 1            # the plug-in failed (reported to the orchestrator)
-EXIT_BAD_INPUT = 2
-EXIT_NO_MASTER = 3         # no orchestrator answered within --connect-timeout
-EXIT_ORPHANED = 4          # the orchestrator vanished (parent died, liveliness, idle timeout)
-
-_POLL = 0.25               # s: how often waits look at processes and liveliness
-
-LEAN_ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
-                      "rx: (worker_threads: 1), net: (worker_threads: 1))")
+from .protocol import Kind, Message, OutputLayout, Timeouts, VERSION, new_session_id, same
+from .runtime import Delivery, Slot, resolved_ports
+from .supervise import POLL, ControllerProcess, describe_exit, spawn_controller_process, stop_processes
 
 # keys of [network.zenoh] / [network.can] that belong to the protocol, not the carrier
 COMMON_KEYS = ("run_id", "spawn", "connect_timeout", "setup_timeout", "idle_timeout",
@@ -94,7 +74,9 @@ class RemoteControllers:
     def __init__(self, carrier: str | MasterCarrier = "zenoh", run_id: str | None = None, *,
                  options: Mapping[str, Any] | None = None, timeout: float | None = None,
                  timeouts: Timeouts | None = None, log_dir: str | Path | None = None,
-                 python: str | None = None):
+                 python: str | None = None, plugin_path: Sequence[str | Path] = ()):
+        """`plugin_path`: folders where `module:Class` plug-ins are looked up before sys.path,
+        here and in every controller process (sent in CONFIG), e.g. the scenario's folder."""
         opts = dict(options or {})
         common = {k: opts.pop(k) for k in COMMON_KEYS if k in opts}
         self.carrier = carrier if isinstance(carrier, MasterCarrier) else make_master_carrier(carrier, opts)
@@ -104,6 +86,7 @@ class RemoteControllers:
         self.session = new_session_id()
         self.log_dir = Path(log_dir) if log_dir else None
         self.python = python or sys.executable
+        self.plugin_path = [str(Path(d).resolve()) for d in plugin_path]
         self.hosts: list[RemoteHost] = []
         self._by_name: dict[str, RemoteHost] = {}
         self._by_sender: dict[int, RemoteHost] = {}
@@ -171,19 +154,8 @@ class RemoteControllers:
 
     def _reap_all(self) -> None:
         """Every spawned process ends: a moment to leave on its own, then SIGTERM, SIGKILL."""
-        procs = [h.process for h in self.hosts if h.process is not None]
-        end = time.monotonic() + min(self.timeouts.stop, 2.0)
-        while any(p.poll() is None for p in procs) and time.monotonic() < end:
-            time.sleep(0.02)
-        for sig_wait in (2.0, 5.0):
-            alive = [p for p in procs if p.poll() is None]
-            if not alive:
-                break
-            for p in alive:
-                (p.popen.terminate if sig_wait == 2.0 else p.popen.kill)()
-            end = time.monotonic() + sig_wait
-            while any(p.poll() is None for p in alive) and time.monotonic() < end:
-                time.sleep(0.02)
+        stop_processes([h.process.popen for h in self.hosts if h.process is not None],
+                       wait_first=min(self.timeouts.stop, 2.0))
         for h in self.hosts:
             if h.thread is not None:
                 h.thread.join(0.5)
@@ -212,7 +184,8 @@ class RemoteControllers:
         if spawn not in ("process", "thread", "none"):
             raise ValueError(f"spawn = {spawn!r}")
         if outputs is None:
-            cls = load_controller_class(plugin, where=f"controller {name!r} plugin")
+            cls = load_controller_class(plugin, where=f"controller {name!r} plugin",
+                                        search=self.plugin_path)
             _, outs = resolved_ports(cls, params, sizes or {})
             outputs = {p: port.size for p, port in outs.items()}
         sender = len(self.hosts) + 1
@@ -224,7 +197,8 @@ class RemoteControllers:
         self.carrier.add_peer(peer)
         config = {
             "run": self.run_id, "name": name, "sender": sender, "session": self.session,
-            "protocol": VERSION, "plugin": plugin, "params": dict(params),
+            "protocol": VERSION, "plugin": plugin, "plugin_path": self.plugin_path,
+            "params": dict(params),
             "slots": [_slot_dict(s) for s in slots], "slot_sizes": peer.slot_sizes,
             "context": dataclasses.asdict(context), "sizes": dict(sizes or {}),
             "transforms": [_transform_spec(tr) for tr in transforms],
@@ -390,6 +364,7 @@ class RemoteHost(ControllerHost):
                                                 log_path=self.group.log_path(self.name))
 
     def _spawn_thread(self) -> None:
+        from .controller_cli import add_controller_arguments, controller_main
         argv = self.group._controller_args(self)
         parser = argparse.ArgumentParser(prog="cosim controller")
         add_controller_arguments(parser)
@@ -487,7 +462,7 @@ class RemoteHost(ControllerHost):
                 if self._gone and self._hello is not None:
                     raise RunFailure(f"controller {self.name!r}: {self._gone} before it was ready",
                                      component=self.name)
-                next_check = now + _POLL
+                next_check = now + POLL
             if now >= deadline:
                 if self._hello is None:
                     hint = ("" if self.spawn != "none" else
@@ -498,7 +473,7 @@ class RemoteHost(ControllerHost):
                 raise RunFailure(f"controller {self.name!r} connected but was not ready within "
                                  f"{t.setup:g} s (plug-in {self.config['plugin']!r} setup)",
                                  component=self.name)
-            g._wait(self, min(_POLL, max(deadline - now, 0.001)))
+            g._wait(self, min(POLL, max(deadline - now, 0.001)))
         self._started = True
 
     def _drain(self) -> None:
@@ -553,7 +528,7 @@ class RemoteHost(ControllerHost):
         g = self.group
         limit = g.timeouts.step
         deadline = time.monotonic() + limit
-        next_check = time.monotonic() + _POLL
+        next_check = time.monotonic() + POLL
         while True:
             reply = self._reply
             if reply is not None:
@@ -574,13 +549,13 @@ class RemoteHost(ControllerHost):
                         raise self._failure_from_error()
                     raise RunFailure(f"controller {self.name!r} {problem} at t = {self._t:g} s "
                                      f"(tick {self._tick})", component=self.name, time=self._t)
-                next_check = now + _POLL
+                next_check = now + POLL
             if now >= deadline:
                 raise RunFailure(f"controller {self.name!r} did not answer tick {self._tick} "
                                  f"(t = {self._t:g} s) within {limit:g} s (network.timeout): "
                                  "it hangs or its process is unreachable",
                                  component=self.name, time=self._t)
-            g._wait_step(min(_POLL, deadline - now))
+            g._wait_step(min(POLL, deadline - now))
 
     def _failure_from_error(self, during: str | None = None) -> RunFailure:
         e = self._error or {}
@@ -588,7 +563,8 @@ class RemoteHost(ControllerHost):
         if during and self.name not in msg:
             msg = f"controller {self.name!r} failed in {during}: {msg}"
         return RunFailure(msg, component=e.get("component") or self.name,
-                          variable=e.get("variable"), time=e.get("time"))
+                          variable=e.get("variable"), time=e.get("time"),
+                          traceback=e.get("traceback"))
 
     def stop(self) -> None:
         """STOP, and wait (up to `stop_timeout`) for DONE: the plug-in's teardown ran. The
@@ -667,7 +643,8 @@ def make_remote_hosts(plan, carrier: str, make_runtime, out_dir: str | Path | No
     stem = Path(str(getattr(plan, "source", "") or "run")).stem or "run"
     run_id = table.pop("run_id", None) or f"{stem}-{secrets.token_hex(4)}"
     session = RemoteControllers(carrier, run_id, options=table, timeout=net.timeout,
-                                log_dir=Path(out_dir) / "controllers" if out_dir else None)
+                                log_dir=Path(out_dir) / "controllers" if out_dir else None,
+                                plugin_path=getattr(plan, "plugin_path", ()))
     spawn = None
     if carrier == "can" and getattr(session.carrier, "options", None) is not None \
             and session.carrier.options.interface == "virtual":
@@ -687,442 +664,3 @@ def make_remote_hosts(plan, carrier: str, make_runtime, out_dir: str | Path | No
         session.close()
         raise
     return hosts, session
-
-
-# =========================================================================================
-# processes
-# =========================================================================================
-
-def describe_exit(rc: int) -> str:
-    if rc < 0:
-        try:
-            return f"signal {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"signal {-rc}"
-    return {EXIT_FAILED: "exit code 1 (controller failed)", EXIT_BAD_INPUT: "exit code 2 (bad input)",
-            EXIT_NO_MASTER: "exit code 3 (no orchestrator answered)",
-            EXIT_ORPHANED: "exit code 4 (orchestrator vanished)"}.get(rc, f"exit code {rc}")
-
-
-class ControllerProcess:
-    """A spawned `cosim controller` process: poll, stop (STOP is the host's job), log tail."""
-
-    def __init__(self, popen: subprocess.Popen, log_path: Path | None, argv: list[str]):
-        self.popen = popen
-        self.pid = popen.pid
-        self.log_path = log_path
-        self.argv = argv
-
-    @property
-    def returncode(self) -> int | None:
-        return self.popen.returncode
-
-    def poll(self) -> int | None:
-        return self.popen.poll()
-
-    def log_tail(self, lines: int = 6) -> str:
-        if self.log_path is None or not self.log_path.exists():
-            return ""
-        try:
-            text = self.log_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        tail = [ln for ln in text[-lines:] if ln.strip()]
-        return ("; its log " + str(self.log_path) + " ends: " + " | ".join(tail)) if tail else ""
-
-    def stop(self, grace: float = 5.0) -> int:
-        """Wait `grace` s for a voluntary exit, then SIGTERM, then SIGKILL. Never leaves a zombie."""
-        p = self.popen
-        if p.poll() is None:
-            try:
-                p.wait(grace)
-            except subprocess.TimeoutExpired:
-                p.terminate()
-                try:
-                    p.wait(2.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5.0)
-        return p.returncode
-
-
-def _cosim_entry() -> list[str]:
-    """`-m cosim controller` when the CLI has a __main__, else this module."""
-    import importlib.util
-    try:
-        if importlib.util.find_spec("cosim.__main__") is not None:
-            return ["-m", "cosim", "controller"]
-    except (ImportError, ValueError):
-        pass
-    return ["-m", "cosim.remote"]
-
-
-def spawn_controller_process(controller_args: Sequence[str], *, python: str | None = None,
-                             log_path: str | Path | None = None, parent_pid: int | None = None,
-                             env: Mapping[str, str] | None = None) -> ControllerProcess:
-    """Start `python -m cosim controller <controller_args>` supervised by this process.
-
-    The child gets `--parent-pid` and, on Linux, asks the kernel for SIGTERM when its parent
-    dies (PR_SET_PDEATHSIG), and also watches the parent pid: killing the orchestrator,
-    even with SIGKILL, ends its controllers. (The kernel signal fires when the *thread*
-    that spawned the child exits: spawn from a thread that lives as long as the run.)
-    Output goes to `log_path` (a failure message quotes its tail). The child runs in its
-    own session, so a Ctrl-C reaches only the orchestrator, which then stops it.
-    """
-    argv = [python or sys.executable, *_cosim_entry(), *controller_args,
-            "--parent-pid", str(parent_pid or os.getpid())]
-    e = dict(os.environ if env is None else env)
-    root = str(Path(__file__).resolve().parent.parent)        # make `cosim` importable as here
-    pp = e.get("PYTHONPATH", "")
-    if root not in pp.split(os.pathsep):
-        e["PYTHONPATH"] = root + (os.pathsep + pp if pp else "")
-    e.setdefault("PYTHONUNBUFFERED", "1")
-    # a controller serves one link: one worker thread per Zenoh runtime is plenty and costs
-    # less CPU per tick than the default pools (a user's own setting wins)
-    e.setdefault("ZENOH_RUNTIME", LEAN_ZENOH_RUNTIME)
-    log = Path(log_path) if log_path else None
-    out = open(log, "wb") if log else subprocess.DEVNULL
-    try:
-        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                             env=e, start_new_session=True, close_fds=True)
-    finally:
-        if log:
-            out.close()
-    return ControllerProcess(p, log, argv)
-
-
-# =========================================================================================
-# controller side
-# =========================================================================================
-
-def _set_parent_death_signal(parent_pid: int) -> None:
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            PR_SET_PDEATHSIG = 1
-            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:          # the parent died before prctl took effect
-        os._exit(EXIT_ORPHANED)
-
-
-class _Watchdog:
-    """Ends the process when the orchestrator is gone, even if the plug-in hangs."""
-
-    def __init__(self, carrier: ControllerCarrier, parent_pid: int | None, in_thread: bool):
-        self.carrier = carrier
-        self.parent_pid = parent_pid
-        self.in_thread = in_thread
-        self.idle: float | None = None        # set once configured
-        self.last_heard = time.monotonic()
-        self.reason: str | None = None
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True, name="cosim-watchdog")
-
-    def start(self):
-        self._t.start()
-        return self
-
-    def heard(self) -> None:
-        self.last_heard = time.monotonic()
-
-    def check(self) -> str | None:
-        if self.parent_pid is not None and os.getppid() != self.parent_pid:
-            return f"its parent process {self.parent_pid} died"
-        gone = self.carrier.master_gone()
-        if gone:
-            return gone
-        if self.idle is not None:
-            heard = max(self.last_heard, getattr(self.carrier, "last_heard", 0.0))
-            if time.monotonic() - heard > self.idle:
-                return f"nothing heard from the orchestrator for {self.idle:g} s"
-        return None
-
-    def _run(self) -> None:
-        while not self._stop.wait(_POLL):
-            r = self.check()
-            if r and self.reason is None:
-                self.reason = r
-                if self.in_thread:
-                    return
-                # give the main loop a moment to leave cleanly, then leave regardless
-                if not self._stop.wait(2.0):
-                    _log(f"leaving: {r}")
-                    os._exit(EXIT_ORPHANED)
-
-    def stop(self) -> None:
-        self._stop.set()
-
-
-def _log(text: str) -> None:
-    try:
-        sys.stderr.write(f"cosim controller: {text}\n")
-        sys.stderr.flush()
-    except Exception:  # noqa: BLE001
-        pass
-
-
-def _failure_info(exc: BaseException, name: str) -> dict:
-    if isinstance(exc, RunFailure):
-        d = exc.as_dict()
-        d["component"] = d.get("component") or name
-        return d
-    return {"message": f"controller {name!r}: {type(exc).__name__}: {exc}", "component": name,
-            "variable": None, "time": None}
-
-
-def _build_runtime(config: dict) -> ControllerRuntime:
-    name = config["name"]
-    cls = load_controller_class(config["plugin"], where=f"controller {name!r} plugin")
-    slots = [Slot(port=s["port"], size=int(s["size"]), source=s["source"],
-                  weight=float(s.get("weight", 1.0)), meta=s.get("meta") or {})
-             for s in config["slots"]]
-    context = Context(**config["context"])
-    transforms = []
-    for spec in config.get("transforms", []):
-        module, _, attr = spec["factory"].partition(":")
-        factory = importlib.import_module(module)
-        for part in attr.split("."):
-            factory = getattr(factory, part)
-        transforms.append(factory(**spec.get("kwargs", {})))
-    return ControllerRuntime(name, cls, config["params"], slots, context, transforms,
-                             config.get("sizes") or {})
-
-
-class _TickServer:
-    """Checks and serves the master's messages after the handshake.
-
-    `handle(msg)` returns True for STOP (the caller tears down and answers DONE). Carriers
-    with a receive thread call it right there (no hand-over to another thread per tick)."""
-
-    def __init__(self, carrier, runtime, layout, name, session, failed, dog):
-        self.carrier = carrier
-        self.runtime = runtime
-        self.layout = layout
-        self.name = name
-        self.session = session
-        self.failed = failed
-        self.dog = dog
-        self.last_seq = 0
-        self.smask = carrier.session_mask
-        self.qmask = carrier.seq_mask
-        self.lock = threading.Lock()
-
-    def handle(self, msg: Message) -> bool:
-        c = self.carrier
-        if msg.sender != MASTER_ID:
-            c.counters.unknown_sender += 1
-            return False
-        kind = msg.kind
-        if kind == Kind.CONFIG:                  # a repeated answer to an early HELLO
-            return False
-        if not same(msg.session, self.session, self.smask):
-            c.counters.wrong_session += 1
-            return False
-        self.dog.last_heard = time.monotonic()
-        if kind == Kind.HEARTBEAT:
-            return False
-        with self.lock:
-            if not newer(msg.seq, self.last_seq, self.qmask):
-                c.counters.out_of_order += 1
-                return False
-            self.last_seq = msg.seq
-            if kind == Kind.TICK:
-                self._tick(msg)
-                return False
-            if kind == Kind.STOP:
-                return True
-            c.counters.unexpected += 1
-            return False
-
-    def _tick(self, msg: Message) -> None:
-        c, name = self.carrier, self.name
-        if self.failed or self.runtime is None:
-            c.send_error(msg.seq, {"message": f"controller {name!r} failed earlier", "component": name})
-            return
-        try:
-            out = self.runtime.step(msg.t, msg.delivery)
-            vec = self.layout.flatten(out)
-        except Exception as exc:  # noqa: BLE001 - RunFailure or a layout mismatch
-            self.failed = True
-            info = _failure_info(exc, name)
-            if not isinstance(exc, RunFailure):
-                info["message"] = (f"controller {name!r} at t = {msg.t:g} s: its outputs do not "
-                                   f"match the configured layout: {exc}")
-                info["time"] = msg.t
-            c.send_error(msg.seq, info)
-            return
-        c.send_output(msg.seq, msg.tick, msg.t, vec)
-
-
-def serve_controller(carrier: ControllerCarrier, run_id: str, name: str, *,
-                     connect_timeout: float = 60.0, idle_timeout: float | None = None,
-                     parent_pid: int | None = None, in_thread: bool = False) -> int:
-    """Serve one controller over `carrier` until STOP; returns an exit code (EXIT_*)."""
-    give_up = time.monotonic() + connect_timeout
-    while True:                     # a Zenoh router or CAN server may come up after us
-        try:
-            carrier.open(run_id, name)
-            break
-        except CosimError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - not reachable (yet)
-            carrier.close()
-            if time.monotonic() + 0.5 >= give_up or (parent_pid is not None and os.getppid() != parent_pid):
-                _log(f"cannot reach the orchestrator over {carrier.kind}: {type(exc).__name__}: {exc}")
-                return EXIT_NO_MASTER
-            time.sleep(0.5)
-    dog = _Watchdog(carrier, parent_pid, in_thread).start()
-    runtime: ControllerRuntime | None = None
-    try:
-        # ---- handshake --------------------------------------------------------------------
-        instance = secrets.randbits(63) or 1
-        hello = {"name": name, "instance": instance, "pid": os.getpid(), "protocol": VERSION,
-                 "host": socket.gethostname(), "python": sys.version.split()[0]}
-        deadline = time.monotonic() + connect_timeout
-        next_hello, period = 0.0, 0.2
-        config = None
-        while config is None:
-            now = time.monotonic()
-            if dog.reason or (r := dog.check()):
-                _log(f"leaving before the handshake: {dog.reason or r}")
-                return EXIT_ORPHANED
-            if now >= deadline:
-                _log(f"no orchestrator answered within {connect_timeout:g} s (run {run_id!r})")
-                return EXIT_NO_MASTER
-            if now >= next_hello:
-                try:
-                    carrier.send_hello(hello)
-                except Exception as exc:  # noqa: BLE001 - e.g. a CAN bus not up yet
-                    _log(f"hello failed: {exc}")
-                next_hello, period = now + period, min(period * 1.5, 2.0)
-            msg = carrier.recv(min(0.1, max(deadline - now, 0.001)))
-            if msg is None:
-                continue
-            if msg.kind == Kind.CONFIG and msg.info and msg.info.get("instance") == instance:
-                config = msg.info
-            elif msg.kind not in (Kind.HEARTBEAT, Kind.CONFIG):
-                carrier.counters.unexpected += 1
-        dog.heard()
-        session = int(config["session"])
-        timeouts = Timeouts(**config.get("timeouts", {}))
-        dog.idle = idle_timeout if idle_timeout is not None else timeouts.idle
-        carrier.configure(config)
-        failed = False
-        layout = None
-        try:
-            runtime = _build_runtime(config)
-            layout = OutputLayout(config["outputs"])
-            runtime.setup()
-        except (CosimError, Exception) as exc:  # noqa: BLE001 - reported to the orchestrator
-            runtime = None
-            failed = True
-            carrier.send_error(0, _failure_info(exc, name))
-        else:
-            carrier.send_ready({"pid": os.getpid(), "outputs": [[p, port.size] for p, port in
-                                                                runtime.out_ports.items()]})
-        # ---- ticks -------------------------------------------------------------------------
-        server = _TickServer(carrier, runtime, layout if runtime is not None else None, name,
-                             session, failed, dog)
-        inline = getattr(carrier, "set_tick_handler", None)
-        if inline is not None:
-            inline(server.handle)            # ticks are served on the carrier's receive thread
-        while True:
-            msg = carrier.recv(_POLL)
-            if msg is None:
-                if dog.reason or (r := dog.check()):
-                    _log(f"leaving: {dog.reason or r}")
-                    return EXIT_ORPHANED
-                continue
-            if server.handle(msg):
-                if inline is not None:
-                    inline(None)
-                runtime, server.runtime = server.runtime, None
-                if runtime is not None:
-                    runtime.teardown()
-                    runtime = None
-                carrier.send_done(msg.seq)
-                time.sleep(0.05)                 # let the last message leave before closing
-                return EXIT_FAILED if server.failed else EXIT_OK
-    finally:
-        dog.stop()
-        if runtime is not None:
-            runtime.teardown()
-        carrier.close()
-
-
-# =========================================================================================
-# `cosim controller`
-# =========================================================================================
-
-EPILOG = """\
-examples:
-  cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run demo --name c1
-  cosim controller --carrier zenoh --zenoh-mode client --connect tcp/10.0.0.5:7447 --run demo --name c1
-  cosim controller --carrier can --connect ws://127.0.0.1:54701 --run demo --name c1
-  cosim controller --carrier can --can-interface socketcan --can-channel can0 --run demo --name c1
-
-`cosim orchestrate` starts these itself for controllers with process = true; start one by
-hand (another terminal or machine) with the endpoint and run id the orchestrator prints.
-"""
-
-
-def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of `cosim controller` (the CLI's subcommand calls `controller_main`)."""
-    parser.description = ("Host one plug-in controller in its own process: connect to the "
-                          "orchestrator over Zenoh or CAN, receive the plug-in and its "
-                          "configuration, serve the run's ticks until it stops.")
-    parser.epilog = EPILOG
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.add_argument("--carrier", choices=("zenoh", "can"), default="zenoh",
-                        help="the run's carrier (default zenoh)")
-    parser.add_argument("--run", "--run-id", dest="run", required=True, metavar="RUN_ID",
-                        help="the run id the orchestrator printed")
-    parser.add_argument("--name", required=True, help="the controller's name in the scenario")
-    parser.add_argument("--connect", "--endpoint", dest="connect", metavar="ENDPOINT",
-                        help="zenoh: the orchestrator's (or router's) endpoint(s), comma-separated, "
-                             "e.g. tcp/127.0.0.1:7447; can: the python-can-remote server, "
-                             "e.g. ws://127.0.0.1:54701")
-    parser.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
-                        help="give up when no orchestrator answers within S seconds (default 60)")
-    parser.add_argument("--idle-timeout", type=float, default=None, metavar="S",
-                        help="leave when nothing is heard from the orchestrator for S seconds "
-                             "(default: what the orchestrator configures)")
-    parser.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
-    from .carriers import zenoh as zc
-    from .carriers import can as cc
-    zc.add_arguments(parser)
-    cc.add_arguments(parser)
-
-
-def controller_main(args: argparse.Namespace) -> int:
-    """Run `cosim controller` with parsed arguments; returns the process exit code."""
-    in_thread = bool(getattr(args, "in_thread", False))
-    if args.parent_pid is not None and not in_thread:
-        _set_parent_death_signal(args.parent_pid)
-    try:
-        if args.carrier == "zenoh":
-            from .carriers.zenoh import controller_from_args
-        else:
-            from .carriers.can import controller_from_args
-        carrier = controller_from_args(args)
-        return serve_controller(carrier, args.run, args.name, connect_timeout=args.connect_timeout,
-                                idle_timeout=args.idle_timeout,
-                                parent_pid=None if in_thread else args.parent_pid,
-                                in_thread=in_thread)
-    except BadInput as exc:
-        _log(str(exc))
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return EXIT_ORPHANED
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="cosim controller")
-    add_controller_arguments(parser)
-    return controller_main(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,101 @@
+"""`cosim controller`: host one plug-in controller as its own process.
+
+    cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run RUN --name c1 \
+                     [--plugin-path DIR]...
+
+The orchestrator starts these itself (`cosim.supervise`) for controllers with
+`process = true`; a user starts one by hand with the command the orchestrator prints.
+The arguments name the carrier and how to reach the orchestrator; everything about the
+plug-in arrives over the carrier (`cosim.controller_server`). `--plugin-path DIR`
+(repeatable) adds folders where `module:Class` plug-ins are looked up on this machine,
+before the folders the orchestrator sends (its scenario's folder and working directory).
+Exit codes: see `cosim.supervise`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+from .controller_server import log, serve_controller
+from .errors import BadInput
+from .supervise import EXIT_BAD_INPUT, EXIT_ORPHANED, set_parent_death_signal
+
+EPILOG = """\
+examples:
+  cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run demo --name c1
+  cosim controller --carrier zenoh --zenoh-mode client --connect tcp/10.0.0.5:7447 --run demo --name c1
+  cosim controller --carrier can --connect ws://127.0.0.1:54701 --run demo --name c1
+  cosim controller --carrier can --can-interface socketcan --can-channel can0 --run demo --name c1
+  cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run demo --name c1 --plugin-path ~/laws
+
+`cosim orchestrate` starts these itself for controllers with process = true; start one by
+hand (another terminal or machine) with the endpoint and run id the orchestrator prints.
+"""
+
+
+def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of `cosim controller` (the CLI's subcommand calls `controller_main`)."""
+    parser.description = ("Host one plug-in controller in its own process: connect to the "
+                          "orchestrator over Zenoh or CAN, receive the plug-in and its "
+                          "configuration, serve the run's ticks until it stops.")
+    parser.epilog = EPILOG
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("--carrier", choices=("zenoh", "can"), default="zenoh",
+                        help="the run's carrier (default zenoh)")
+    parser.add_argument("--run", "--run-id", dest="run", required=True, metavar="RUN_ID",
+                        help="the run id the orchestrator printed")
+    parser.add_argument("--name", required=True, help="the controller's name in the scenario")
+    parser.add_argument("--connect", "--endpoint", dest="connect", metavar="ENDPOINT",
+                        help="zenoh: the orchestrator's (or router's) endpoint(s), comma-separated, "
+                             "e.g. tcp/127.0.0.1:7447; can: the python-can-remote server, "
+                             "e.g. ws://127.0.0.1:54701")
+    parser.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
+                        help="give up when no orchestrator answers within S seconds (default 60)")
+    parser.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                        help="leave when nothing is heard from the orchestrator for S seconds "
+                             "(default: what the orchestrator configures)")
+    parser.add_argument("--plugin-path", action="append", default=[], metavar="DIR",
+                        help="a folder where module:Class plug-ins are looked up (repeatable); "
+                             "searched before the orchestrator's scenario folder and working "
+                             "directory, then sys.path")
+    parser.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+    from .carriers import zenoh as zc
+    from .carriers import can as cc
+    zc.add_arguments(parser)
+    cc.add_arguments(parser)
+
+
+def controller_main(args: argparse.Namespace) -> int:
+    """Run `cosim controller` with parsed arguments; returns the process exit code."""
+    in_thread = bool(getattr(args, "in_thread", False))
+    if args.parent_pid is not None and not in_thread:
+        if not set_parent_death_signal(args.parent_pid):
+            os._exit(EXIT_ORPHANED)            # the parent died before we could ask the kernel
+    try:
+        if args.carrier == "zenoh":
+            from .carriers.zenoh import controller_from_args
+        else:
+            from .carriers.can import controller_from_args
+        carrier = controller_from_args(args)
+        return serve_controller(carrier, args.run, args.name, connect_timeout=args.connect_timeout,
+                                idle_timeout=args.idle_timeout,
+                                parent_pid=None if in_thread else args.parent_pid,
+                                in_thread=in_thread, plugin_path=args.plugin_path)
+    except BadInput as exc:
+        log(str(exc))
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_ORPHANED
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cosim controller")
+    add_controller_arguments(parser)
+    return controller_main(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
