@@ -83,16 +83,35 @@ class PathRemoteServer(RemoteServer):
 
 # -- a lean relay speaking the same wire protocol ------------------------------------------
 
+# Bounds of the relay's websocket reader: a CAN message in "can.binary+json.v1" is under
+# 100 bytes and a JSON event a few hundred, so these are generous; what exceeds them is a
+# broken or hostile client and is closed with status 1009, never buffered.
+MAX_FRAME = 1 << 20          # bytes of one frame's payload
+MAX_MESSAGE = 1 << 20        # bytes of one message, over all its fragments
+_DATA_OPS = (0x1, 0x2)       # text, binary (0x0: continuation)
+_CONTROL_OPS = (0x8, 0x9, 0xA)
+
+
+class _Close(Exception):
+    """A client broke the websocket protocol or a limit: close with `code`, `reason`."""
+
+    def __init__(self, code: int, reason: str):
+        super().__init__(reason)
+        self.code, self.reason = code, reason
+
+
 class _RelayConn:
-    __slots__ = ("sock", "relay", "buf", "out", "ws", "channel", "closed")
+    __slots__ = ("sock", "relay", "buf", "out", "ws", "channel", "closed", "frag_op", "frag")
 
     def __init__(self, sock, relay):
         self.sock, self.relay = sock, relay
-        self.buf = bytearray()
+        self.buf = bytearray()       # unparsed input: at most one frame + one recv
         self.out = bytearray()
         self.ws = False
         self.channel = None
         self.closed = False
+        self.frag_op: int | None = None      # opcode of a fragmented message in progress
+        self.frag = bytearray()
 
     def readable(self) -> None:
         try:
@@ -107,8 +126,13 @@ class _RelayConn:
         self.buf += data
         if not self.ws:
             self._handshake()
-        if self.ws:
-            self._frames()
+        if self.ws and not self.closed:
+            try:
+                self._frames()
+            except _Close as exc:
+                log.warning("relay: closing client on bus %s: %s", self.channel, exc.reason)
+                self.write(_ws_frame(0x8, exc.code.to_bytes(2, "big") + exc.reason.encode()[:120]))
+                self.relay.drop(self, flush=True)
 
     def _handshake(self) -> None:
         end = self.buf.find(b"\r\n\r\n")
@@ -135,11 +159,21 @@ class _RelayConn:
         self.relay.join(self)
 
     def _frames(self) -> None:
+        """Parse every complete frame in `buf` (RFC 6455 §5): client frames are masked, no
+        extensions (RSV bits 0), control frames unfragmented and ≤ 125 bytes, fragments of
+        one message reassembled (control frames may come in between). Raises _Close."""
         buf = self.buf
-        while True:
+        while not self.closed:
             if len(buf) < 2:
                 return
             b1, b2 = buf[0], buf[1]
+            fin, op = b1 & 0x80, b1 & 0x0F
+            if b1 & 0x70:
+                raise _Close(1002, "reserved bits set (no extension was negotiated)")
+            if op not in _DATA_OPS + _CONTROL_OPS + (0x0,):
+                raise _Close(1002, f"unknown opcode {op:#x}")
+            if not b2 & 0x80:
+                raise _Close(1002, "an unmasked frame from a client")
             n, pos = b2 & 0x7F, 2
             if n == 126:
                 if len(buf) < 4:
@@ -149,30 +183,53 @@ class _RelayConn:
                 if len(buf) < 10:
                     return
                 n, pos = int.from_bytes(buf[2:10], "big"), 10
-            masked = b2 & 0x80
-            need = pos + (4 if masked else 0) + n
+            if op in _CONTROL_OPS and (n > 125 or not fin):
+                raise _Close(1002, "a control frame longer than 125 bytes or fragmented")
+            if n > MAX_FRAME:                   # refused before any of it is buffered
+                raise _Close(1009, f"a frame of {n} bytes exceeds the relay's limit of {MAX_FRAME}")
+            need = pos + 4 + n
             if len(buf) < need:
                 return
-            if masked:
-                mask = bytes(buf[pos:pos + 4])
-                raw = bytes(buf[pos + 4:need])
-                k = (mask * (n // 4 + 1))[:n]
-                payload = (int.from_bytes(raw, "little") ^ int.from_bytes(k, "little")).to_bytes(n, "little")
-            else:
-                payload = bytes(buf[pos:need])
+            mask = bytes(buf[pos:pos + 4])
+            k = (mask * (n // 4 + 1))[:n]
+            payload = (int.from_bytes(buf[pos + 4:need], "little")
+                       ^ int.from_bytes(k, "little")).to_bytes(n, "little")
             del buf[:need]
-            op = b1 & 0x0F
-            if op == 0x2:
-                if payload[:1] == b"\x01":            # a CAN message: to every other client
-                    self.relay.forward(self, _ws_frame(0x2, payload))
-            elif op == 0x1:
-                self._text(payload)
-            elif op == 0x8:
-                self.write(_ws_frame(0x8, payload[:2]))
-                self.relay.drop(self, flush=True)
-                return
-            elif op == 0x9:
-                self.write(_ws_frame(0xA, payload))
+            if op in _CONTROL_OPS:
+                self._control(op, payload)
+                continue
+            if op == 0x0:
+                if self.frag_op is None:
+                    raise _Close(1002, "a continuation frame outside a fragmented message")
+                if len(self.frag) + n > MAX_MESSAGE:
+                    raise _Close(1009, f"a message of more than {MAX_MESSAGE} bytes exceeds "
+                                       "the relay's limit")
+                self.frag += payload
+                if fin:
+                    op, payload = self.frag_op, bytes(self.frag)
+                    self.frag_op, self.frag = None, bytearray()
+                    self._message(op, payload)
+                continue
+            if self.frag_op is not None:
+                raise _Close(1002, "a new message inside a fragmented one")
+            if fin:
+                self._message(op, payload)
+            else:
+                self.frag_op, self.frag = op, bytearray(payload)
+
+    def _control(self, op: int, payload: bytes) -> None:
+        if op == 0x8:
+            self.write(_ws_frame(0x8, payload[:2]))
+            self.relay.drop(self, flush=True)
+        elif op == 0x9:
+            self.write(_ws_frame(0xA, payload))
+
+    def _message(self, op: int, payload: bytes) -> None:
+        if op == 0x2:
+            if payload[:1] == b"\x01":              # a CAN message: to every other client
+                self.relay.forward(self, _ws_frame(0x2, payload))
+        else:
+            self._text(payload)
 
     def _text(self, payload: bytes) -> None:
         import json
@@ -247,6 +304,8 @@ class Relay:
         self.sel.register(self.lsock, selectors.EVENT_READ, None)
         self.channels: dict[str, list[_RelayConn]] = {}
         self._stop = False
+        self._stopped = threading.Event()
+        self._stopped.set()
 
     @property
     def port(self) -> int:
@@ -284,7 +343,19 @@ class Relay:
         except OSError:
             pass
 
+    def shutdown(self, timeout: float = 5.0) -> None:
+        """Ask `serve_forever` (in another thread) to return; wait for it at most `timeout` s."""
+        self._stop = True
+        self._stopped.wait(timeout)
+
     def serve_forever(self, poll_interval: float = 0.2) -> None:
+        self._stopped.clear()
+        try:
+            self._serve(poll_interval)
+        finally:
+            self._stopped.set()
+
+    def _serve(self, poll_interval: float) -> None:
         import selectors
         while not self._stop:
             for key, mask in self.sel.select(poll_interval):
