@@ -153,6 +153,8 @@ def cmd_orchestrate(args) -> int:
     print(line)
     if result.status == "failed":
         print(f"cosim: run failed: {run['error']['message']}", file=sys.stderr)
+        if args.debug and run["error"].get("traceback"):     # a plug-in's own traceback
+            print(run["error"]["traceback"], file=sys.stderr, end="")
         return 1
     if result.status == "interrupted":
         return 130
