@@ -119,13 +119,14 @@ def test_hand_started_controller_and_the_command_to_start_it(capsys):
     import subprocess
     import sys
     slots = [Slot("x", 1, "p1")]
-    with RemoteControllers("zenoh", "byhand", timeouts=TIMEOUTS, plugin_path=[TESTS]) as rc:
+    # no plugin_path here: the hand-started controller is told where its plug-in is
+    with RemoteControllers("zenoh", "byhand", timeouts=TIMEOUTS) as rc:
         h = rc.add("c1", "plugins_for_tests:Passthrough", {}, slots, Context("c1", 0.01, 0.0, 1),
                    spawn="none")
         cmd = rc.command("c1")
         assert cmd[:2] == ["cosim", "controller"] and "--run" in cmd and "byhand" in cmd
         assert "start it with: cosim controller" in capsys.readouterr().err
-        p = subprocess.Popen([sys.executable, "-m", "cosim", *cmd[1:]])
+        p = subprocess.Popen([sys.executable, "-m", "cosim", *cmd[1:], "--plugin-path", str(TESTS)])
         try:
             h.start()
             h.submit(0, 0.0, Delivery([np.array([2.5])], [True]))
