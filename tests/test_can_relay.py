@@ -97,27 +97,34 @@ def can_payload(arb_id: int, data: bytes) -> bytes:
     return b"\x01" + struct.pack(">dIBB", 0.0, arb_id, len(data), 0) + data
 
 
-def test_fragmented_message_is_reassembled_and_forwarded(relay):
-    listener = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
-    sender = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
+@pytest.fixture
+def clients(relay):
+    """Two stock python-can-remote clients and one raw client on the relay's bus "bus"."""
+    a = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
+    b = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
     raw = RawClient(relay.port)
     try:
-        data = b"\x01\x02\x03\x04\x05\x06\x07\x08"
-        payload = can_payload(0x123, data)
-        # three fragments with a ping in between (control frames may interleave)
-        raw.sock.sendall(frame(0x2, payload[:3], fin=False) + frame(0x9, b"hi")
-                         + frame(0x0, payload[3:7], fin=False) + frame(0x0, payload[7:]))
-        assert raw.read_frame() == (0xA, b"hi")
-        got = listener.recv(5.0)
-        assert got is not None and got.arbitration_id == 0x123 and bytes(got.data) == data
-        # and an unfragmented one still flows afterwards, also from the stock client
-        sender.send(can.Message(arbitration_id=0x124, data=b"\x09", is_extended_id=False))
-        got = listener.recv(5.0)
-        assert got is not None and got.arbitration_id == 0x124
+        yield a, b, raw
     finally:
         raw.close()
-        sender.shutdown()
-        listener.shutdown()
+        a.shutdown()
+        b.shutdown()
+
+
+def test_fragmented_message_is_reassembled_and_forwarded(clients):
+    sender, listener, raw = clients
+    data = b"\x01\x02\x03\x04\x05\x06\x07\x08"
+    payload = can_payload(0x123, data)
+    # three fragments with a ping in between (control frames may interleave)
+    raw.sock.sendall(frame(0x2, payload[:3], fin=False) + frame(0x9, b"hi")
+                     + frame(0x0, payload[3:7], fin=False) + frame(0x0, payload[7:]))
+    assert raw.read_frame() == (0xA, b"hi")
+    got = listener.recv(5.0)
+    assert got is not None and got.arbitration_id == 0x123 and bytes(got.data) == data
+    # and an unfragmented one still flows afterwards, also from the stock client
+    sender.send(can.Message(arbitration_id=0x124, data=b"\x09", is_extended_id=False))
+    got = listener.recv(5.0)
+    assert got is not None and got.arbitration_id == 0x124
 
 
 @pytest.mark.parametrize("frames,code,needle", [
@@ -131,23 +138,16 @@ def test_fragmented_message_is_reassembled_and_forwarded(relay):
     ([frame(0x9, b"x" * 126)], 1002, "control frame"),
     ([frame(0x2, b"\x01", fin=False), frame(0x2, b"\x01")], 1002, "inside a fragmented"),
 ])
-def test_oversize_and_garbage_frames_close_that_client_only(relay, frames, code, needle):
-    good_a = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
-    good_b = RemoteBus(f"ws://127.0.0.1:{relay.port}/bus")
-    bad = RawClient(relay.port)
+def test_oversize_and_garbage_frames_close_that_client_only(relay, clients, frames, code, needle):
+    good_a, good_b, bad = clients
     try:
-        try:
-            for f in frames:
-                bad.sock.sendall(f)
-        except (BrokenPipeError, ConnectionResetError):
-            pass                               # closed while we were still sending: fine
-        assert needle in bad.expect_close(code)
-        assert all(len(c.out) < 1 << 16 and len(c.buf) <= cs.MAX_FRAME + 65536 + 14
-                   for chans in relay.channels.values() for c in chans)
-        good_a.send(can.Message(arbitration_id=0x55, data=b"\x07", is_extended_id=False))
-        got = good_b.recv(5.0)
-        assert got is not None and got.arbitration_id == 0x55
-    finally:
-        bad.close()
-        good_a.shutdown()
-        good_b.shutdown()
+        for f in frames:
+            bad.sock.sendall(f)
+    except (BrokenPipeError, ConnectionResetError):
+        pass                                   # closed while we were still sending: fine
+    assert needle in bad.expect_close(code)
+    assert all(len(c.out) < 1 << 16 and len(c.buf) <= cs.MAX_FRAME + 65536 + 14
+               for chans in relay.channels.values() for c in chans)
+    good_a.send(can.Message(arbitration_id=0x55, data=b"\x07", is_extended_id=False))
+    got = good_b.recv(5.0)
+    assert got is not None and got.arbitration_id == 0x55
