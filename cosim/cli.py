@@ -82,7 +82,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     k = _sub(subs, "controller", "host one plug-in controller as its own process")
     try:
-        from .remote import add_controller_arguments
+        from .controller_cli import add_controller_arguments
         add_controller_arguments(k)
     except ImportError:
         k.add_argument("args", nargs="*")
@@ -157,6 +157,8 @@ def cmd_orchestrate(args) -> int:
     print(line)
     if result.status == "failed":
         print(f"cosim: run failed: {run['error']['message']}", file=sys.stderr)
+        if args.debug and run["error"].get("traceback"):     # a plug-in's own traceback
+            print(run["error"]["traceback"], file=sys.stderr, end="")
         return 1
     if result.status == "interrupted":
         return 130
@@ -218,7 +220,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_controller(args) -> int:
-    from .remote import controller_main
+    from .controller_cli import controller_main
     return controller_main(args)
 
 
