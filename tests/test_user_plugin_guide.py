@@ -56,3 +56,15 @@ def test_guide_plugin_runs_with_its_own_energy_ledger(lab, tmp_path):
     assert list(cols) == ["time", "L", "kinetic", "springs"]
     assert np.array_equal(cols["L"], cols["kinetic"] + cols["springs"])
     assert np.all(np.diff(cols["L"]) <= 1e-12 * cols["L"].max())
+
+
+def test_guide_plugin_failure_reports_its_traceback(lab, tmp_path):
+    """A bad gain makes the guide's `setup` raise: one line on the terminal, the plug-in's
+    own file and line in run.json's traceback, rows kept."""
+    p = orchestrate(tmp_path, str(lab / "springs.toml"), "--out", str(tmp_path / "out"),
+                    "--set", 'agents.controller.parameters.K="stiff"')
+    assert p.returncode == 1
+    assert "Traceback" not in p.stderr and "ValueError" in p.stderr
+    err = json.loads((tmp_path / "out" / "run.json").read_text())["error"]
+    assert f'File "{lab / "springs.py"}", line ' in err["traceback"]
+    assert "self.K, self.B = float(self.params" in err["traceback"]
