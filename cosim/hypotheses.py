@@ -341,8 +341,15 @@ def check_hypotheses(edges_or_schedule, n: int, *, law: str | None = None,
 
 
 def _law_of(plugin: str | None) -> str | None:
-    from .metrics import AgentsInfo
-    return AgentsInfo(n=1, edges=[], step=1.0, output=[], plugin=plugin).law if plugin else None
+    """The entry-point name of the plug-in's class (also when given as module:Class)."""
+    if not plugin:
+        return None
+    from .controller import available_controllers, load_controller_class
+    cls = load_controller_class(plugin)
+    for name, value in available_controllers().items():
+        if value == f"{cls.__module__}:{cls.__qualname__}":
+            return name
+    return None
 
 
 def _kuramoto_notes(plan) -> list[str]:
