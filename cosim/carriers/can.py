@@ -384,6 +384,24 @@ def _send(bus, frames) -> None:
                 time.sleep(0.001)
 
 
+def _decode_commit(asm, key, f, counters, bus, nack_id: int, nacks: int):
+    """(the decoded commit frame or None, the updated NACK count) of a commit frame on an
+    assembler: a frame of the wrong length is counted and dropped; a message that does not
+    decode is counted and, when the fault names a (session, seq), NACKed so that the sender
+    resends it — at most MAX_RESENDS times in a row."""
+    if len(f.data) != asm.lengths[key]:
+        counters.bump("corrupt_frame")
+        return None, nacks
+    try:
+        return asm.decode_commit(f.data), 0
+    except Corrupt as exc:
+        counters.bump("corrupt_message")
+        if len(exc.args) == 3 and nacks < MAX_RESENDS:
+            _send(bus, [_ctl_frame(nack_id, exc.args[1], exc.args[2])])
+            return None, nacks + 1
+        return None, nacks
+
+
 def _resend_on_nack(f, session: int, last, resends: int, bus, counters) -> int:
     """A peer NACKed a frame: resend our last tick frame if the NACK names it (same session
     and sequence), at most MAX_RESENDS times. Returns the updated resend count."""
@@ -604,18 +622,11 @@ class CanMaster(MasterCarrier):
         p.up.feed(key, f.data)
 
     def _on_commit(self, p: _MPeer, key, f) -> None:
-        if len(f.data) != p.up.lengths[key]:
-            self.counters.bump("corrupt_frame")
+        decoded, p.nack_sent = _decode_commit(p.up, key, f, self.counters, p.bus,
+                                              D.control_id(D.CH_NACK_DOWN, p.node), p.nack_sent)
+        if decoded is None:
             return
-        try:
-            session, seq, values, _ = p.up.decode_commit(f.data)
-        except Corrupt as exc:
-            self.counters.bump("corrupt_message")
-            if len(exc.args) == 3 and p.nack_sent < MAX_RESENDS:
-                p.nack_sent += 1
-                _send(p.bus, [_ctl_frame(D.control_id(D.CH_NACK_DOWN, p.node), exc.args[1], exc.args[2])])
-            return
-        p.nack_sent = 0
+        session, seq, values, _ = decoded
         self._on_message(Message(Kind.OUTPUT, p.info.sender, session, seq,
                                  values=np.asarray(values, dtype=np.float64)))
 
@@ -803,19 +814,13 @@ class CanController(ControllerCarrier):
         self.down.feed(key, f.data)
 
     def _on_commit(self, key, f) -> None:
-        if len(f.data) != self.down.lengths[key]:
-            self.counters.bump("corrupt_frame")
+        if len(f.data) == self.down.lengths[key]:
+            self.last_heard = time.monotonic()      # a well-formed frame from the orchestrator
+        decoded, self._nacks = _decode_commit(self.down, key, f, self.counters, self.bus,
+                                              D.control_id(D.CH_NACK_UP, self.node), self._nacks)
+        if decoded is None:
             return
-        self.last_heard = time.monotonic()
-        try:
-            session, seq, values, flags = self.down.decode_commit(f.data)
-        except Corrupt as exc:
-            self.counters.bump("corrupt_message")
-            if len(exc.args) == 3 and self._nacks < MAX_RESENDS:
-                self._nacks += 1
-                _send(self.bus, [_ctl_frame(D.control_id(D.CH_NACK_UP, self.node), exc.args[1], exc.args[2])])
-            return
-        self._nacks = 0
+        session, seq, values, flags = decoded
         vals: list[np.ndarray | None] = []
         active: list[bool] = []
         off = 1

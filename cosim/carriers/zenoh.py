@@ -125,12 +125,17 @@ class ZenohOptions:
                 raise BadInput(f"network.zenoh.config.{key} = {value!r}: {exc}") from None
         return c
 
-    def master_config(self, listen: list[str]) -> zenoh.Config:
+    def _session_base(self) -> zenoh.Config:
+        """What both ends share: the mode and the scouting settings."""
         c = self._base()
         c.insert_json5("mode", json.dumps(self.mode))
         c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         if not self.config_file:
             c.insert_json5("scouting/gossip/enabled", "false")
+        return c
+
+    def master_config(self, listen: list[str]) -> zenoh.Config:
+        c = self._session_base()
         if self.mode == "peer":
             c.insert_json5("listen/endpoints", json.dumps(listen))
             c.insert_json5("connect/endpoints", json.dumps(self.connect))
@@ -139,11 +144,7 @@ class ZenohOptions:
         return self._finish(c)
 
     def controller_config(self, connect: list[str]) -> zenoh.Config:
-        c = self._base()
-        c.insert_json5("mode", json.dumps(self.mode))
-        c.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        if not self.config_file:
-            c.insert_json5("scouting/gossip/enabled", "false")
+        c = self._session_base()
         if self.mode == "peer":
             c.insert_json5("listen/endpoints", "[]")
         c.insert_json5("connect/endpoints", json.dumps(connect))
@@ -339,11 +340,7 @@ class ZenohMaster(MasterCarrier):
 
     def close(self) -> None:
         s, self.session = self.session, None
-        if s is not None:
-            try:
-                s.close()
-            except Exception:  # noqa: BLE001
-                pass
+        _close_session(s)
 
 
 # ----------------------------------------------------------------------------------------
@@ -471,11 +468,17 @@ class ZenohController(ControllerCarrier):
 
     def close(self) -> None:
         s, self.session = self.session, None
-        if s is not None:
-            try:
-                s.close()
-            except Exception:  # noqa: BLE001
-                pass
+        _close_session(s)
+
+
+def _close_session(session) -> None:
+    """Close a Zenoh session (an open one keeps the process alive after main returns);
+    closing must not fail a run that is ending anyway."""
+    if session is not None:
+        try:
+            session.close()
+        except Exception:  # noqa: BLE001
+            pass
 
 
 def controller_from_args(args) -> ZenohController:
