@@ -129,6 +129,11 @@ class DelayedTracking(Controller):
         return inv
 
     @classmethod
+    def theorems(cls, setting):
+        return ("5",), ["delayed_tracking is Theorem 5's law on r = q̇ + λq (Chopra & Spong (60)–(63)): "
+                        "A3 gives r_i(t − T_ij) − r_j → 0, hence q_i → q_j and q̇_i → 0"]
+
+    @classmethod
     def metrics(cls, run):
         return {}       # the preliminary feedback does not conserve Σ p: no momentum claim
 

@@ -35,6 +35,13 @@ class Kuramoto(Controller):
     parameters = {"K": 1.0, "N": 0}
 
     @classmethod
+    def theorems(cls, setting):
+        from cosim.hypotheses import kuramoto_bounds
+        notes = ["Kuramoto (Chopra & Spong §4, (39)–(45)): identical ω with all |θ_i(0)| ≤ π/4 → "
+                 "Theorem 7 in the rotating frame (phase sync); distinct ω → frequency sync for K > K_inv"]
+        return (("9", "8") if setting.scattering else ("7",)), notes + kuramoto_bounds(setting)
+
+    @classmethod
     def verdict_rule(cls, run):
         return VerdictRule(angles=True)     # phases live on a circle: growing θ is no divergence
 

@@ -65,6 +65,13 @@ class NonlinearSync(Controller):
     storage_output = "Vc"
 
     @classmethod
+    def theorems(cls, setting):
+        dynamic = setting.params.get("chi", "tanh") == "spring_damper"
+        if setting.scattering:
+            return (("8",) if dynamic else ("9", "8")), []
+        return (("6",) if dynamic else ("7", "6")), []
+
+    @classmethod
     def energy(cls, run):
         """Σ V_i + Σ_{(i,j)∈E} V_ji (Theorem 6, (26)); behind scattering channels (35)."""
         if run.scattering is not None:

@@ -100,6 +100,14 @@ class OutputSync(Controller):
         return run.consensus_invariant(name, y, run.coupled_masses(), gain)
 
     @classmethod
+    def theorems(cls, setting):
+        if setting.scattering:
+            return ("9", "8"), []
+        if setting.delays:
+            return ("5",), []
+        return (("3", "4") if setting.switching else ("2",)), []
+
+    @classmethod
     def verdict_rule(cls, run):
         return VerdictRule(anti=float(run.param("sigma", 1) or 1) == -1.0)
 

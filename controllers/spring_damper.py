@@ -44,6 +44,12 @@ class SpringDamper(Controller):
         return p
 
     @classmethod
+    def theorems(cls, setting):
+        return (), ["spring_damper is the naive delayed virtual spring-damper: no theorem covers it "
+                    "(delayed position/velocity coupling is not passive); the passive version is "
+                    "nonlinear_sync with chi = \"spring_damper\" behind scattering (Theorem 8)"]
+
+    @classmethod
     def energy(cls, run):
         q = run.signal("q")
         S = run.storage()

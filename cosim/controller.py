@@ -163,6 +163,13 @@ class Controller:
         return VerdictRule()
 
     @classmethod
+    def theorems(cls, setting) -> tuple[tuple[str, ...], list[str]]:
+        """For `cosim check`: which of Chopra & Spong's Theorems 2–9 speak about this law in
+        `setting` (a `cosim.hypotheses.TheoremSetting`: scattering, delays, switching, the
+        law's parameters, the plants' values), and notes to print. Default: none."""
+        return (), []
+
+    @classmethod
     def metrics(cls, run) -> dict:
         """Extra sections of run.json "metrics". Default: the plants' total momentum."""
         mom = run.momentum()

@@ -22,8 +22,10 @@ Chopra & Spong, "Passivity-Based Control of Multi-Agent Systems", §2 (assumptio
 `check_hypotheses(edges_or_schedule, n)` evaluates the graph (a list of directed
 `cosim.graph.Edge`s, a `Schedule`, or a list of (edges, dwell) phases) and returns a
 `HypothesisReport`; `.format()` is the text `cosim check` prints. Pass the coupling law
-(`law=`) to mark the theorems that concern it; `check_plan(plan)` does all of that for a
-resolved scenario.
+(`law=`: an entry-point name, "module:Class" or the class) to mark the theorems that
+concern it — the law says which through its `theorems(setting)` class method (the
+plug-in API, `cosim.controller`), so a user's law needs no change here;
+`check_plan(plan)` does all of that for a resolved scenario.
 """
 
 from __future__ import annotations
@@ -46,14 +48,18 @@ THEOREMS = {
     "9": "scattering channel, static φ: stable, (y_js − y_i)ᵀφ → 0",
 }
 
-# the theorems that speak about each shipped coupling law (scattering handled apart)
-LAW_THEOREMS = {
-    "output_sync": ("2", "3", "4", "5"),
-    "nonlinear_sync": ("6", "7"),
-    "kuramoto": ("7",),
-    "delayed_tracking": ("5",),
-    "spring_damper": (),
-}
+
+
+@dataclass(frozen=True)
+class TheoremSetting:
+    """What a law is told when `cosim check` asks which theorems speak about it."""
+
+    scattering: bool                       # the edges carry scattering channels
+    delays: bool                           # some edge is delayed (or not constant)
+    switching: bool                        # the graph or the gain switches
+    params: Mapping[str, Any]              # the law's parameters (of agent 1)
+    plants: Sequence[Mapping[str, Any]] = ()   # per agent: plant parameters (FMU defaults filled)
+    starts: Sequence[Mapping[str, Any]] = ()   # per agent: plant start values (FMU defaults filled)
 
 
 @dataclass
@@ -212,21 +218,25 @@ def _joint(phases: list[tuple[list[Edge], float]], n: int, periodic: bool) -> Ch
                  + " | ".join("{" + _fmt_nodes(c) + "}" for c in comps))
 
 
-def check_hypotheses(edges_or_schedule, n: int, *, law: str | None = None,
+def check_hypotheses(edges_or_schedule, n: int, *, law: Any = None,
                      scattering: bool = False, default_delay: Any = None,
                      gain: Any = None, chi: str | None = None,
-                     lossy: bool = False) -> HypothesisReport:
+                     lossy: bool = False, params: Mapping[str, Any] | None = None,
+                     plants: Sequence[Mapping[str, Any]] = (),
+                     starts: Sequence[Mapping[str, Any]] = ()) -> HypothesisReport:
     """Evaluate A1–A5 for a graph and say which of Theorems 2–9 apply, with reasons.
 
     edges_or_schedule  list of directed Edges (an undirected edge is both directions),
                        a `Schedule`, or [(edges, dwell), ...] phases (periodic)
-    law                the coupling law (output_sync, nonlinear_sync, kuramoto,
-                       delayed_tracking, spring_damper) to mark the relevant theorems
+    law                the coupling law (entry-point name, "module:Class" or class); its
+                       `theorems(setting)` marks the relevant theorems and adds notes
     scattering         the edges carry scattering channels
     default_delay      the delay of edges whose delay is None (graph/network default)
     gain               K of the law (number or table) — Theorems 2 and 5 need it constant
     chi                χ of nonlinear_sync ("spring_damper" = dynamic: Theorem 6 / 8)
     lossy              the links drop messages (every theorem assumes they do not)
+    params             the law's parameters (gain and chi are shorthands for K and chi)
+    plants, starts     per agent: the plants' parameters and start values
     """
     phases, switching, sched = _phases(edges_or_schedule)
     phases = [([_edge(e) for e in es], d) for es, d in phases]
@@ -277,8 +287,7 @@ def check_hypotheses(edges_or_schedule, n: int, *, law: str | None = None,
         secs.append(d)
     has_delay = (not constant) or any((d or 0) > 0 for d in secs)
     max_delay = max((d for d in secs if d is not None), default=0.0)
-    gain_varies = isinstance(gain, Mapping)
-    dynamic = chi == "spring_damper"
+    gain_varies = isinstance(gain if gain is not None else (params or {}).get("K"), Mapping)
 
     th: list[TheoremCheck] = []
 
@@ -310,58 +319,41 @@ def check_hypotheses(edges_or_schedule, n: int, *, law: str | None = None,
     add("9", "A5", [fixed, sc, cd])
 
     relevant: tuple[str, ...] = ()
+    notes: list[str] = []
+    label = None
     if law is not None:
-        if scattering:
-            relevant = ("8",) if dynamic else ("9", "8")
-        else:
-            relevant = LAW_THEOREMS.get(law, ())
-            if law == "nonlinear_sync":
-                relevant = ("6",) if dynamic else ("7", "6")
-            if law == "output_sync":
-                if has_delay:
-                    relevant = ("5",)
-                elif switching or gain_varies:
-                    relevant = ("3", "4")
-                else:
-                    relevant = ("2",)
+        cls = _law_class(law)
+        label = law if isinstance(law, str) else f"{cls.__module__}:{cls.__qualname__}"
+        p = dict(params or {})
+        if gain is not None:
+            p.setdefault("K", gain)
+        if chi is not None:
+            p.setdefault("chi", chi)
+        relevant, law_notes = cls.theorems(TheoremSetting(scattering, has_delay, switching or gain_varies,
+                                                          p, list(plants), list(starts)))
+        notes += list(law_notes)
     for t in th:
         t.relevant = t.theorem in relevant
-    notes = []
-    if law == "spring_damper":
-        notes.append("spring_damper is the naive delayed virtual spring-damper: no theorem covers "
-                     "it (delayed position/velocity coupling is not passive); the passive version "
-                     "is nonlinear_sync with chi = \"spring_damper\" behind scattering (Theorem 8)")
-    if law == "kuramoto":
-        notes.append("Kuramoto (Chopra & Spong §4, (39)–(45)): identical ω with all |θ_i(0)| ≤ π/4 → Theorem 7 in the "
-                     "rotating frame (phase sync); distinct ω → frequency sync for K > K_inv")
-    if law == "delayed_tracking":
-        notes.append("delayed_tracking is Theorem 5's law on r = q̇ + λq (Chopra & Spong (60)–(63)): A3 gives "
-                     "r_i(t − T_ij) − r_j → 0, hence q_i → q_j and q̇_i → 0")
-    return HypothesisReport(n, switching, props, A, th, law, notes)
+    return HypothesisReport(n, switching, props, A, th, label, notes)
 
 
-def _law_of(plugin: str | None) -> str | None:
-    """The entry-point name of the plug-in's class (also when given as module:Class)."""
-    if not plugin:
-        return None
-    from .controller import available_controllers, load_controller_class
-    cls = load_controller_class(plugin)
-    for name, value in available_controllers().items():
-        if value == f"{cls.__module__}:{cls.__qualname__}":
-            return name
-    return None
+def _law_class(law):
+    if isinstance(law, str):
+        from .controller import load_controller_class
+        return load_controller_class(law)
+    return law
 
 
-def _kuramoto_notes(plan) -> list[str]:
+def kuramoto_bounds(setting: TheoremSetting) -> list[str]:
     """K_inv and the necessary bound of docs/theory.md §6 from the plants' ω and initial phases."""
-    notes = []
+    notes: list[str] = []
     try:
-        pl = [p for p in plan.plants if p.name in plan.agents["plants"]]
-        omega = [float(p.parameters.get("omega", 1.0)) for p in pl]
-        th0 = [float(p.start.get("theta", 0.0)) for p in pl]
-        ctrl = [c for c in plan.controllers if c.name in plan.agents["controllers"]]
-        K = float(ctrl[0].params.get("K", 1.0))
-    except (KeyError, ValueError, TypeError, AttributeError, IndexError):
+        omega = [float(p["omega"]) for p in setting.plants]
+        th0 = [float(s["theta"]) for s in setting.starts]
+        K = float(setting.params.get("K", 1.0))
+    except (KeyError, ValueError, TypeError):
+        return notes
+    if not omega or len(omega) != len(th0):
         return notes
     N = len(omega)
     dw = max(omega) - min(omega)
@@ -400,20 +392,32 @@ def check_plan(plan) -> HypothesisReport:
                                          plan.clock.time(plan.stop))
     default = g.delay if g.delay is not None else sc.network.delay
     graph_arg = sched if sched is not None else G.graph_edges(g, n)
-    law = _law_of(a.controller.plugin)
-    params = a.controller.parameters
     lossy = (g.loss if g.loss is not None else sc.network.loss) is not None
-    report = check_hypotheses(graph_arg, n, law=law, scattering=g.scattering is not None,
-                              default_delay=default, gain=params.get("K"),
-                              chi=params.get("chi", "tanh" if law == "nonlinear_sync" else None),
-                              lossy=lossy)
-    if law == "kuramoto":
-        report.notes += _kuramoto_notes(plan)
+    ctrl = {c.name: c for c in plan.controllers}
+    first = ctrl.get(plan.agents["controllers"][0])
+    plants, starts = _plant_values(plan)
+    report = check_hypotheses(graph_arg, n, law=first.cls if first else a.controller.plugin,
+                              scattering=g.scattering is not None, default_delay=default,
+                              lossy=lossy, params=first.params if first else a.controller.parameters,
+                              plants=plants, starts=starts)
+    report.law = a.controller.plugin
     hist = sc.network.initial_history
     if any(t.relevant and t.theorem == "5" for t in report.theorems):
         report.notes.append(f"initial history '{hist}': it fixes the consensus value of the delayed "
                             "coupling (docs/theory.md §3)")
     return report
+
+
+def _plant_values(plan) -> tuple[list[dict], list[dict]]:
+    """Per agent: plant parameters and start values, the FMU's own defaults filled in."""
+    plants, starts = [], []
+    for p in plan.plants:
+        if p.name not in plan.agents["plants"]:
+            continue
+        defaults = {v.name: v.start for v in p.md.modelVariables if v.start is not None}
+        plants.append({**defaults, **p.parameters})
+        starts.append({**defaults, **p.start})
+    return plants, starts
 
 
 def check_scenario(path, overrides: Sequence[str] = ()) -> HypothesisReport:
