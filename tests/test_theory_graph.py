@@ -168,3 +168,23 @@ def test_check_plan_kuramoto_bounds():
     assert "K_inv = Δω/sin γ0 = 2.828" in note and "frequency sync expected" in note
     r = check_scenario(SCEN / "kuramoto_distinct.toml", ["agents.controller.parameters.K=1"])
     assert "no phase locking" in " ".join(r.notes)
+
+
+def test_a_users_law_says_which_theorems_speak_about_it():
+    """Relevance comes from the law's own `theorems` hook: no edit of cosim for a new law."""
+    from cosim.controller import Controller
+
+    class Static(Controller):
+        @classmethod
+        def theorems(cls, setting):
+            return (("9",) if setting.scattering else ("7",)), [f"K = {setting.params['K']}"]
+
+    path = graph_edges(GraphSpec(topology="line"), 3)
+    r = check_hypotheses(path, 3, law=Static, params={"K": 2.0})
+    assert [t.theorem for t in r.theorems if t.relevant] == ["7"] and r.theorem("7").applies
+    assert "note: K = 2.0" in r.format() and "Static" in r.format()
+    r = check_hypotheses(path, 3, law=Static, params={"K": 2.0}, scattering=True, default_delay=0.3)
+    assert [t.theorem for t in r.theorems if t.relevant] == ["9"] and r.theorem("9").applies
+    r = check_hypotheses(path, 3, law=Controller)
+    assert not any(t.relevant for t in r.theorems)
+    assert "no theorem of Chopra & Spong covers this law" in r.format()
