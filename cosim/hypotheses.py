@@ -344,40 +344,6 @@ def _law_class(law):
     return law
 
 
-def kuramoto_bounds(setting: TheoremSetting) -> list[str]:
-    """K_inv and the necessary bound of docs/theory.md §6 from the plants' ω and initial phases."""
-    notes: list[str] = []
-    try:
-        omega = [float(p["omega"]) for p in setting.plants]
-        th0 = [float(s["theta"]) for s in setting.starts]
-        K = float(setting.params.get("K", 1.0))
-    except (KeyError, ValueError, TypeError):
-        return notes
-    if not omega or len(omega) != len(th0):
-        return notes
-    N = len(omega)
-    dw = max(omega) - min(omega)
-    arc = max(th0) - min(th0)
-    if dw == 0:
-        ok = all(abs(t) <= math.pi / 4 + 1e-12 for t in th0)
-        notes.append(f"identical ω = {omega[0]:g}: " + ("all |θ_i(0)| ≤ π/4, Theorem 7 gives phase "
-                     "synchronization for K > 0" if ok else "some |θ_i(0)| > π/4: the Theorem 7 "
-                     "argument (Chopra & Spong, case |θ_i| ≤ π/4, (41)) does not cover these initial phases"))
-    else:
-        need = N * dw / (2 * (N - 1)) if N > 1 else 0.0
-        line = f"distinct ω (spread {dw:g}), initial arc γ0 = {arc:.4g} rad; necessary K ≥ {need:.4g}"
-        if 0 < arc < math.pi / 2:
-            kinv = dw / math.sin(arc)
-            line += f"; sufficient K > K_inv = Δω/sin γ0 = {kinv:.4g}"
-            line += f" — K = {K:g}: " + ("frequency sync expected" if K > kinv else
-                                         "below the necessary bound: no phase locking" if K < need else
-                                         "between the bounds: not decided by these bounds")
-        else:
-            line += "; γ0 ≥ π/2: the invariance argument (docs/theory.md §6) does not apply"
-        notes.append(line)
-    return notes
-
-
 def check_plan(plan) -> HypothesisReport:
     """The report for a resolved scenario with an [agents] section (`cosim check`)."""
     sc = plan.scenario
