@@ -107,7 +107,7 @@ def eligible(plan) -> tuple[bool, str]:
             return False, f"link {l.name} carries more than 64 values"
         if d is None:
             continue
-        if isinstance(d, sc.ConstantDelay):
+        if isinstance(d, sc.ConstantDelaySpec):
             d = d.delay
         if not isinstance(d, (int, float)):
             return False, f"link {l.name} has a random or time-varying delay"
@@ -140,7 +140,7 @@ class CompiledLoop:
         self.rings = []
         from . import scenario as sc
         for n, l in enumerate(links):
-            d = l.delay.delay if isinstance(l.delay, sc.ConstantDelay) else (l.delay or 0.0)
+            d = l.delay.delay if isinstance(l.delay, sc.ConstantDelaySpec) else (l.delay or 0.0)
             dticks = plan.clock.exact(float(d), l.name)
             slots = dticks // plan.step
             src = master.pidx[l.src.component]

@@ -165,13 +165,13 @@ def make_delay(spec, clock: Clock, rng: np.random.Generator, where: str) -> Dela
         return ConstantDelay(0)
     if isinstance(spec, (int, float)):
         return ConstantDelay(clock.exact(float(spec), where))
-    if isinstance(spec, sc.ConstantDelay):
+    if isinstance(spec, sc.ConstantDelaySpec):
         return ConstantDelay(clock.exact(spec.delay, where))
-    if isinstance(spec, sc.TableDelay):
+    if isinstance(spec, sc.TableDelaySpec):
         return FunctionOfTimeDelay(clock, table_function(spec.t, spec.delay), f"{where} (table)")
-    if isinstance(spec, sc.FunctionDelay):
+    if isinstance(spec, sc.FunctionDelaySpec):
         return FunctionOfTimeDelay(clock, expression_function(spec.expr, where), f"{where} (function)")
-    if isinstance(spec, sc.JitterDelay):
+    if isinstance(spec, sc.JitterDelaySpec):
         return JitterDelay(clock, spec.mean, spec.std, spec.min, spec.max, spec.order, rng)
     raise BadInput(f"{where}: delay model {getattr(spec, 'model', spec)!r} is handled by the network")
 
@@ -180,8 +180,8 @@ def make_loss(spec, rng: np.random.Generator) -> LossModel:
     from . import scenario as sc
     if spec is None:
         return NoLoss()
-    if isinstance(spec, sc.BernoulliLoss):
+    if isinstance(spec, sc.BernoulliLossSpec):
         return BernoulliLoss(spec.p, rng)
-    if isinstance(spec, sc.GilbertElliottLoss):
+    if isinstance(spec, sc.GilbertElliottLossSpec):
         return GilbertElliottLoss(spec.p_gb, spec.p_bg, spec.loss_good, spec.loss_bad, rng)
     raise BadInput(f"unknown loss model {spec!r}")

@@ -18,9 +18,10 @@ from .controller import Controller, Port, load_controller_class
 from .errors import BadInput, did_you_mean
 from .graph import graph_edges
 from .runtime import Slot, resolved_ports
-from .scenario import Connection, ControllerSpec, Plant, Scenario
+from .scenario import ControllerSpec, PlantSpec, Scenario
 from .link import is_zero_delay
 from .ticks import Clock
+from . import limits as L
 
 
 @dataclass
@@ -136,15 +137,14 @@ def _per_agent(value: Any, i: int, n: int, where: str) -> Any:
 def _validated(model, where: str, **fields):
     """A scenario section built by the expansion, with the schema's one-line errors."""
     from pydantic import ValidationError
+    from .scenario import explain
     try:
         return model(**fields)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        key = ".".join(str(x) for x in e.get("loc", ()))
-        raise BadInput(f"{where}.{key} = {e.get('input')!r}: {e['msg']}") from None
+        raise BadInput(f"{where}.{explain(exc)}") from None
 
 
-def expand_agents(sc: Scenario) -> tuple[list[Plant], list[ControllerSpec], list[_Conn], dict]:
+def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], list[_Conn], dict]:
     a = sc.agents
     n = a.n
     pn = a.plant_names or [f"p{i}" for i in range(1, n + 1)]
@@ -156,14 +156,14 @@ def expand_agents(sc: Scenario) -> tuple[list[Plant], list[ControllerSpec], list
     for i in range(n):
         pp = {k: _per_agent(v, i, n, f"agents.plant.parameters.{k}") for k, v in a.plant.parameters.items()}
         ps = {k: _per_agent(v, i, n, f"agents.plant.start.{k}") for k, v in a.plant.start.items()}
-        plants.append(_validated(Plant, f"agents.plant (agent {i + 1})", name=pn[i], fmu=a.plant.fmu,
-                                 fmi_version=a.plant.fmi_version, interface=a.plant.interface,
-                                 parameters=pp, start=ps, period=a.plant.period))
+        shared = a.plant.model_dump(exclude={"parameters", "start"})
+        plants.append(_validated(PlantSpec, f"agents.plant (agent {i + 1})", name=pn[i],
+                                 parameters=pp, start=ps, **shared))
         cp = {k: _per_agent(v, i, n, f"agents.controller.parameters.{k}")
               for k, v in a.controller.parameters.items()}
+        shared = a.controller.model_dump(exclude={"parameters"})
         ctrls.append(_validated(ControllerSpec, f"agents.controller (agent {i + 1})", name=cn[i],
-                                plugin=a.controller.plugin, plant=pn[i], process=a.controller.process,
-                                parameters=cp, period=a.controller.period))
+                                plant=pn[i], parameters=cp, **shared))
         conns.append(_Conn([f"{pn[i]}.{v}" for v in outs], [f"{cn[i]}.y"],
                            f"agents (sense of agent {i + 1})", local=True))
         conns.append(_Conn([f"{cn[i]}.u"], [f"{pn[i]}.{v}" for v in ins],
@@ -251,7 +251,7 @@ def _unzip(path: Path, where: str) -> str:
     return str(target)
 
 
-def resolve_fmu(spec: Plant, base: Path, where: str, step_ticks: int, clock: Clock) -> PlantPlan:
+def resolve_fmu(spec: PlantSpec, base: Path, where: str, step_ticks: int, clock: Clock) -> PlantPlan:
     from fmpy import read_model_description
     fmu = spec.fmu
     builtin = None
@@ -323,12 +323,14 @@ def resolve(sc: Scenario, source: str | Path = "<scenario>", raw: dict | None = 
 def _resolve(sc: Scenario, source: str | Path) -> Plan:
     base = Path(source).parent if source != "<scenario>" else Path.cwd()
     sim = sc.simulation
-    clock = Clock(sim.tick if sim.tick is not None else sim.step)
+    clock = Clock(sim.tick if sim.tick is not None else sim.step,
+                  "simulation.tick" if sim.tick is not None else "simulation.step")
     step = clock.exact(sim.step, "simulation.step", allow_zero=False)
     stop = clock.exact(sim.stop_time, "simulation.stop_time", allow_zero=False)
     if stop % step:
         raise BadInput(f"simulation.stop_time = {sim.stop_time!r}: must be a multiple of "
                        f"simulation.step = {sim.step!r}")
+    _check_run_length(sim, stop // step)
 
     plants_spec = list(sc.plant)
     ctrl_spec = list(sc.controller)
@@ -397,7 +399,7 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
                            weight=c.weight, initial_history=c.initial_history,
                            active=c.active, period=c.period))
 
-    links = [_resolve_link(i, cn, by_plant, by_ctrl, sc, clock) for i, cn in enumerate(conns)]
+    links = [_resolve_link(i, cn, by_plant, by_ctrl, sc, clock, step) for i, cn in enumerate(conns)]
     _check_plant_inputs(links, conns)
     _check_link_models(links, sc, clock, conns)
     _check_unconnected(controllers, links)
@@ -414,6 +416,19 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
     _check_verdict(sc, agents, record)
     return Plan(sc, str(source), clock, step, stop, sim.start_time, plants, controllers, links,
                 order, record, agents)
+
+
+def _check_run_length(sim, steps: int) -> None:
+    """Bounds on the steps of a run and the rows it records (cosim.limits)."""
+    if steps > L.MAX_STEPS:
+        raise BadInput(f"simulation.stop_time = {sim.stop_time!r}: {steps} steps of {sim.step!r} s "
+                       f"is more than the limit of {L.MAX_STEPS:.0e} steps per run; use a longer "
+                       "step or a shorter run")
+    rows = steps // sim.record_every + 1
+    if rows > L.MAX_ROWS:
+        raise BadInput(f"simulation.record_every = {sim.record_every}: {rows} recorded rows is more "
+                       f"than the limit of {L.MAX_ROWS:.0e}; record every "
+                       f"{-(-steps // L.MAX_ROWS)} steps or more")
 
 
 def _attach_scattering(c: ControllerPlan, agents: dict, where: str) -> None:
@@ -466,7 +481,8 @@ def _end(refs: list[str], role: str, by_plant, by_ctrl, where: str) -> End:
     raise BadInput(f"{where}.{role} = {refs[0]!r}: no component named {comp!r}" + did_you_mean(comp, known))
 
 
-def _resolve_link(index: int, cn: _Conn, by_plant, by_ctrl, sc: Scenario, clock: Clock) -> LinkPlan:
+def _resolve_link(index: int, cn: _Conn, by_plant, by_ctrl, sc: Scenario, clock: Clock,
+                  plan_step: int) -> LinkPlan:
     src = _end(cn.src, "from", by_plant, by_ctrl, cn.where)
     dst = _end(cn.dst, "to", by_plant, by_ctrl, cn.where)
     size = _end_size(src, by_ctrl, "from") or _end_size(dst, by_ctrl, "to") or 1
@@ -492,7 +508,7 @@ def _resolve_link(index: int, cn: _Conn, by_plant, by_ctrl, sc: Scenario, clock:
         dst.slot = len(c.slots)
         c.slots.append(Slot(dst.names[0], size, src.component, cn.weight, dict(cn.meta)))
     where = f"{cn.where}.delay"
-    _check_delay(cn.delay, clock, where)
+    _check_delay(cn.delay, clock, plan_step, where)
     windows = None
     period = None
     if cn.active is not None:
@@ -500,8 +516,7 @@ def _resolve_link(index: int, cn: _Conn, by_plant, by_ctrl, sc: Scenario, clock:
         for w in cn.active:
             if len(w) != 2 or w[1] < w[0]:
                 raise BadInput(f"{cn.where}.active = {cn.active!r}: windows are [t_on, t_off]")
-            off = w[1] if math.isfinite(w[1]) else 1e300
-            windows.append((clock.ceil(w[0]), clock.ceil(off) if off < 1e300 else 2**62))
+            windows.append((clock.ceil(w[0]), clock.ceil(w[1])))      # inf: NEVER
         if cn.period is not None:
             period = clock.exact(cn.period, f"{cn.where}.period", allow_zero=False)
     name = f"{'+'.join(cn.src)}->{'+'.join(cn.dst)}"
@@ -536,29 +551,41 @@ def _check_link_models(links: list[LinkPlan], sc: Scenario, clock: Clock, conns:
     rng = np.random.default_rng(0)
     for l, cn in zip(links, conns):
         where = f"{cn.where}.delay"
-        if isinstance(l.delay, s.CanDelay):
+        if isinstance(l.delay, s.CanDelaySpec):
             if l.delay.bus not in sc.network.buses:
                 raise BadInput(f"{where}: delay model 'can' names bus {l.delay.bus!r}; declare it as "
                                f"[network.buses.{l.delay.bus}]" + did_you_mean(l.delay.bus, sc.network.buses))
             continue
-        if l.delay is not None and not isinstance(l.delay, (int, float, s.ConstantDelay, s.TableDelay,
-                                                            s.FunctionDelay, s.JitterDelay)):
+        if l.delay is not None and not isinstance(l.delay, (int, float, s.ConstantDelaySpec, s.TableDelaySpec,
+                                                            s.FunctionDelaySpec, s.JitterDelaySpec)):
             raise BadInput(f"{where} = {l.delay!r}: a delay is a number of seconds or a "
                            "{model = ...} table")
         make_delay(l.delay, clock, rng, where)
         make_loss(l.loss, rng)
 
 
-def _check_delay(delay, clock: Clock, where: str) -> None:
+def _check_delay(delay, clock: Clock, step: int, where: str) -> None:
+    """A delay is whole ticks (a constant) and at most MAX_DELAY_STEPS steps: a message in
+    flight takes one slot per step (cosim.limits)."""
     from . import scenario as s
     if delay is None:
         return
     if isinstance(delay, (int, float)):
-        if delay < 0:
-            raise BadInput(f"{where} = {delay!r}: a delay cannot be negative")
         clock.exact(float(delay), where)
-    elif isinstance(delay, s.ConstantDelay):
+        longest = float(delay)
+    elif isinstance(delay, s.ConstantDelaySpec):
         clock.exact(delay.delay, where)
+        longest = delay.delay
+    elif isinstance(delay, s.JitterDelaySpec):
+        longest = max(delay.mean, delay.min, delay.max or 0.0)
+    elif isinstance(delay, s.TableDelaySpec):
+        longest = max(delay.delay)
+    else:
+        return                                   # functions are checked as they run
+    limit = L.MAX_DELAY_STEPS * clock.time(step)
+    if longest > limit:
+        raise BadInput(f"{where} = {longest!r} s: longer than the limit of {L.MAX_DELAY_STEPS:.0e} "
+                       f"steps ({limit:g} s at this step); a message in flight takes one slot per step")
 
 
 def _end_size(end: End, by_ctrl, role: str) -> int:

@@ -56,7 +56,7 @@ def build_network(plan: Plan, buses: dict | None = None) -> Network:
         where = f"link {lp.name}"
         can_bus, can_id = None, 0
         delay_spec = lp.delay
-        if isinstance(delay_spec, sc.CanDelay):
+        if isinstance(delay_spec, sc.CanDelaySpec):
             if buses is None or delay_spec.bus not in buses:
                 raise BadInput(f"{where}: delay model 'can' names bus {delay_spec.bus!r}; declare it "
                                f"in [network.buses.{delay_spec.bus}]")

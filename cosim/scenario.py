@@ -14,119 +14,174 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, ValidationError,
                       field_validator, model_validator)
+from pydantic_core import PydanticCustomError
 
+from . import limits as L
 from .errors import BadInput, did_you_mean
 
 InitialHistory = Literal["hold_initial", "zero", "none"]
-Scalar = Union[float, int, bool, str]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=False)
+    # strict: a string is not a number and true is not 1; finite: inf/nan only where a
+    # field says so (an open-ended activity window)
+    model_config = ConfigDict(extra="forbid", validate_assignment=False, strict=True,
+                              allow_inf_nan=False)
+
+
+def field_error(field: str, value: Any, text: str) -> PydanticCustomError:
+    """An error about one field of a model, raised from a model validator: the message
+    names `<section>.<field> = <value>` instead of the section alone."""
+    return PydanticCustomError("cosim_field", "{text}", {"field": field, "value": value, "text": text})
+
+
+# -- bounded numbers (cosim.limits; docs/scenario.md "Limits") ---------------------------
+
+Seconds = Annotated[float, Field(ge=0, le=L.MAX_SECONDS)]
+PositiveSeconds = Annotated[float, Field(gt=0, le=L.MAX_SECONDS)]
+Resolution = Annotated[float, Field(ge=L.MIN_TICK, le=L.MAX_SECONDS)]
+Timeout = Annotated[float, Field(gt=0, le=L.MAX_TIMEOUT)]
+Probability = Annotated[float, Field(ge=0, le=1)]
+Int64 = Annotated[int, Field(ge=L.INT64_MIN, le=L.INT64_MAX)]
+Seed = Annotated[int, Field(ge=0, le=L.INT64_MAX)]
+CanId = Annotated[int, Field(ge=0, le=L.MAX_CAN_ID)]
+Bitrate = Annotated[int, Field(ge=L.MIN_BITRATE, le=L.MAX_BITRATE)]
+
+
+def _scalar(v: Any):
+    """A plant parameter or start value: a finite number, an int64, true/false or a string."""
+    if isinstance(v, bool) or isinstance(v, str):
+        return v
+    if isinstance(v, int):
+        if not L.INT64_MIN <= v <= L.INT64_MAX:
+            raise ValueError(f"an integer here must fit in 64 bits (|n| < 2**63)")
+        return v
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError("a number here must be finite")
+        return v
+    raise ValueError("expected a number, true/false or a string")
+
+
+Scalar = Annotated[Union[float, int, bool, str], BeforeValidator(_scalar)]
+
+
+def _per_agent_scalar(v: Any):
+    """[agents] plant values: one scalar for all agents, or a list of one per agent."""
+    if isinstance(v, list):
+        if len(v) > L.MAX_AGENTS:
+            raise ValueError(f"a per-agent list has at most {L.MAX_AGENTS} entries (agents.n)")
+        for x in v:
+            _scalar(x)
+        return v
+    return _scalar(v)
+
+
+PerAgentScalar = Annotated[Any, BeforeValidator(_per_agent_scalar)]
+
+
+def Bounded(item, n: int = L.MAX_TABLE):
+    """A list of at most n entries (Limits)."""
+    return Annotated[list[item], Field(max_length=n)]
 
 
 # -- link models -------------------------------------------------------------------------
 
-class ConstantDelay(_Strict):
+class ConstantDelaySpec(_Strict):
     model: Literal["constant"] = "constant"
-    delay: float = Field(0.0, ge=0)
+    delay: Seconds = 0.0
 
 
-class TableDelay(_Strict):
+class TableDelaySpec(_Strict):
     """Delay as a piecewise-linear table of send time t; held constant beyond the ends."""
     model: Literal["table"]
-    t: list[float]
-    delay: list[float]
+    t: Bounded(Seconds)
+    delay: Bounded(Seconds)
 
     @model_validator(mode="after")
     def _shape(self):
         if len(self.t) != len(self.delay) or not self.t:
-            raise ValueError("t and delay must be non-empty lists of the same length")
+            raise field_error("delay", self.delay, "t and delay must be non-empty lists of "
+                              f"the same length (t has {len(self.t)}, delay {len(self.delay)})")
         if any(b <= a for a, b in zip(self.t, self.t[1:])):
-            raise ValueError("t must be strictly increasing")
-        if any(d < 0 for d in self.delay):
-            raise ValueError("delays must be >= 0")
+            raise field_error("t", self.t, "t must be strictly increasing")
         return self
 
 
-class FunctionDelay(_Strict):
+class FunctionDelaySpec(_Strict):
     """Delay as an expression of the send time t (numpy functions as np.*, math as m.*)."""
     model: Literal["function"]
     expr: str
 
 
-class JitterDelay(_Strict):
+class JitterDelaySpec(_Strict):
     """mean + std·N(0, 1) clipped to [min, max]; order 'preserve' (FIFO) or 'reorder'."""
     model: Literal["jitter"]
-    mean: float = Field(ge=0)
-    std: float = Field(ge=0)
-    min: float = Field(0.0, ge=0)
-    max: float | None = None
+    mean: Seconds
+    std: Seconds
+    min: Seconds = 0.0
+    max: Seconds | None = None
     order: Literal["preserve", "reorder"] = "preserve"
 
     @model_validator(mode="after")
     def _bounds(self):
         if self.max is not None and self.max < self.min:
-            raise ValueError(f"max = {self.max} is below min = {self.min}")
+            raise field_error("max", self.max, f"below min = {self.min:g}; give max >= min")
         return self
 
 
-class CanDelay(_Strict):
+class CanDelaySpec(_Strict):
     """Delay from CAN bus timing (bit rate, frame length, arbitration); see cosim.can_timing."""
     model: Literal["can"]
     bus: str = "can0"
-    id: int | None = None
+    id: CanId | None = None
 
 
-_DELAY_MODELS = {"constant": ConstantDelay, "table": TableDelay, "function": FunctionDelay,
-                 "jitter": JitterDelay, "can": CanDelay}
+_DELAY_MODELS = {"constant": ConstantDelaySpec, "table": TableDelaySpec,
+                 "function": FunctionDelaySpec, "jitter": JitterDelaySpec, "can": CanDelaySpec}
 
 
 def _pick_model(v: Any, models: dict, what: str):
-    """Dispatch a {model = "..."} table to its class, with one clear error."""
+    """Dispatch a {model = "..."} table to its class; an error names the key inside it."""
     if isinstance(v, BaseModel) or not isinstance(v, dict):
         return v
     name = v.get("model", "constant" if "constant" in models else None)
-    if name not in models:
-        raise ValueError(f"unknown {what} model {name!r}" + did_you_mean(str(name), models))
-    try:
-        return models[name].model_validate(v)
-    except ValidationError as exc:
-        e = exc.errors()[0]
-        field = ".".join(str(x) for x in e.get("loc", ()))
-        raise ValueError(f"{what} model {name!r}: {field + ': ' if field else ''}{e['msg']}") from None
+    if not isinstance(name, str) or name not in models:
+        raise field_error("model", name, f"unknown {what} model {name!r}"
+                          + did_you_mean(str(name), models))
+    return _nested(models[name], v, f" ({what} model {name!r})")
 
 
 def _delay(v: Any):
-    if isinstance(v, bool):
+    if isinstance(v, bool) or not isinstance(v, (int, float, dict, BaseModel)):
         raise ValueError("a delay is a number of seconds or a {model = ...} table")
     if isinstance(v, (int, float)):
         if not math.isfinite(v) or v < 0:
             raise ValueError("a delay must be a finite number of seconds >= 0")
+        if v > L.MAX_SECONDS:
+            raise ValueError(f"a delay is at most {L.MAX_SECONDS:g} s (see Limits)")
         return float(v)
-    if not isinstance(v, (dict, BaseModel)):
-        raise ValueError("a delay is a number of seconds or a {model = ...} table")
     return _pick_model(v, _DELAY_MODELS, "delay")
 
 
 DelaySpec = Annotated[Any, BeforeValidator(_delay)]
 
 
-class BernoulliLoss(_Strict):
+class BernoulliLossSpec(_Strict):
     model: Literal["bernoulli"]
-    p: float = Field(ge=0, le=1)
+    p: Probability
 
 
-class GilbertElliottLoss(_Strict):
+class GilbertElliottLossSpec(_Strict):
     """Two-state burst loss: good→bad with p_gb, bad→good with p_bg per message."""
     model: Literal["gilbert_elliott"]
-    p_gb: float = Field(ge=0, le=1)
-    p_bg: float = Field(ge=0, le=1)
-    loss_good: float = Field(0.0, ge=0, le=1)
-    loss_bad: float = Field(1.0, ge=0, le=1)
+    p_gb: Probability
+    p_bg: Probability
+    loss_good: Probability = 0.0
+    loss_bad: Probability = 1.0
 
 
-_LOSS_MODELS = {"bernoulli": BernoulliLoss, "gilbert_elliott": GilbertElliottLoss}
+_LOSS_MODELS = {"bernoulli": BernoulliLossSpec, "gilbert_elliott": GilbertElliottLossSpec}
 
 
 def _loss(v: Any):
@@ -150,19 +205,18 @@ class Plot(_Strict):
 
 
 class Simulation(_Strict):
-    stop_time: float = Field(gt=0)
-    step: float = Field(gt=0)
-    tick: float | None = Field(None, gt=0)
+    stop_time: PositiveSeconds
+    step: Resolution
+    tick: Resolution | None = None
     start_time: float = 0.0
-    seed: int = Field(0, ge=0)
+    seed: Seed = 0
     algorithm: Literal["jacobi", "gauss-seidel"] = "jacobi"
     order: list[str] | None = None
-    record_every: int = Field(1, ge=1)
+    record_every: int = Field(1, ge=1, le=L.MAX_STEPS)
     record: list[str] | None = None
     plots: list[Plot] = Field(default_factory=list)
     engine: Literal["auto", "python", "compiled"] = "auto"
-    flush_rows: int = Field(10000, ge=1)
-
+    flush_rows: int = Field(10000, ge=1, le=L.MAX_FLUSH_ROWS)
 
     @field_validator("start_time")
     @classmethod
@@ -171,30 +225,59 @@ class Simulation(_Strict):
             raise ValueError("only start_time = 0 is supported; shift your inputs in time instead")
         return v
 
+    @model_validator(mode="after")
+    def _step_fits(self):
+        if self.step > self.stop_time:
+            raise field_error("step", self.step, f"longer than simulation.stop_time = "
+                              f"{self.stop_time:g} s; a run needs at least one step: shorten "
+                              "the step or lengthen the run")
+        if self.tick is not None and self.tick > self.step:
+            raise field_error("tick", self.tick, f"coarser than simulation.step = {self.step:g} s; "
+                              "the tick is the finest time resolution (<= step)")
+        return self
 
-class Plant(_Strict):
-    name: str
+
+class _PlantFields(_Strict):
+    """What a plant is: its FMU and how it is stepped ([[plant]] and [agents].plant)."""
     fmu: str
     fmi_version: Literal[2, 3] | None = None
     interface: Literal["auto", "cs", "me"] = "auto"
-    parameters: dict[str, Scalar] = Field(default_factory=dict)
-    start: dict[str, Scalar] = Field(default_factory=dict)
-    period: float | None = Field(None, gt=0)
+    period: PositiveSeconds | None = None
     solver: Literal["cvode", "rk45", "dop853", "lsoda"] = "cvode"
 
 
-class ControllerSpec(_Strict):
+class PlantSpec(_PlantFields):
     name: str
+    parameters: dict[str, Scalar] = Field(default_factory=dict)
+    start: dict[str, Scalar] = Field(default_factory=dict)
+
+
+class AgentPlantSpec(_PlantFields):
+    """The plant of every agent: a plant spec without a name (agents are p1…pN); a list
+    value of parameters/start is one value per agent."""
+    parameters: dict[str, PerAgentScalar] = Field(default_factory=dict)
+    start: dict[str, PerAgentScalar] = Field(default_factory=dict)
+
+
+class AgentControllerSpec(_Strict):
+    """The controller of every agent (and the common part of a [[controller]])."""
     plugin: str
-    plant: str | None = None
     process: bool = False
     parameters: dict[str, Any] = Field(default_factory=dict)
-    period: float | None = Field(None, gt=0)
+    period: PositiveSeconds | None = None
+
+
+class ControllerSpec(AgentControllerSpec):
+    name: str
+    plant: str | None = None
     sense: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
     actuate: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
 
 
 Endpoint = Union[str, list[str]]
+# [t_on, t_off] in s; t_off may be inf (active until the end)
+Window = Annotated[list[Annotated[float, Field(ge=0, allow_inf_nan=True)]],
+                   Field(min_length=2, max_length=2)]
 
 
 class Connection(_Strict):
@@ -204,85 +287,156 @@ class Connection(_Strict):
     loss: LossSpec | None = None
     weight: float = 1.0
     initial_history: InitialHistory | None = None
-    active: list[list[float]] | None = None     # [[t_on, t_off], ...]; None = always
-    period: float | None = None                 # repeat `active` with this period
+    active: Bounded(Window) | None = None   # [[t_on, t_off], ...]; None = always
+    period: PositiveSeconds | None = None           # repeat `active` with this period
 
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(populate_by_name=True)
+
+    @field_validator("active")
+    @classmethod
+    def _windows(cls, v):
+        for k, (on, off) in enumerate(v or ()):
+            if not math.isfinite(on) or on > L.MAX_SECONDS or off < on or \
+                    (math.isfinite(off) and off > L.MAX_SECONDS) or math.isnan(off):
+                raise ValueError(f"window #{k + 1} = [{on:g}, {off:g}]: a window is [t_on, t_off] "
+                                 f"with 0 <= t_on <= t_off, t_on finite, t_off <= {L.MAX_SECONDS:g} "
+                                 "or inf")
+        return v
 
 
-class CanBus(_Strict):
-    bitrate: int = Field(500_000, gt=0)
+class CanBusSpec(_Strict):
+    bitrate: Bitrate = 500_000
     fd: bool = False
-    data_bitrate: int | None = Field(None, gt=0)
+    data_bitrate: Bitrate | None = None
     stuffing: Literal["worst", "exact"] = "worst"
 
 
-class Network(_Strict):
+# -- carrier option tables: [network.zenoh] and [network.can] ----------------------------
+
+def _endpoints(v: Any):
+    """One Zenoh endpoint or a list of them, each like "tcp/127.0.0.1:7447"."""
+    if isinstance(v, str):
+        v = [v]
+    if not (isinstance(v, list) and all(isinstance(e, str) and "/" in e for e in v)):
+        raise ValueError("a list of Zenoh endpoints such as \"tcp/127.0.0.1:7447\"")
+    return v
+
+
+Endpoints = Annotated[list[str], BeforeValidator(_endpoints)]
+
+
+class _CarrierOptions(_Strict):
+    """Keys both carriers take (the lock-step protocol's, cosim.protocol.Timeouts)."""
+    run_id: str | None = Field(None, min_length=1)
+    spawn: bool = True
+    connect_timeout: Timeout = 60.0
+    setup_timeout: Timeout = 60.0
+    idle_timeout: Timeout | None = None      # default: max(15, step timeout + 2 heartbeats)
+    heartbeat: Timeout = 1.0
+    stop_timeout: Timeout = 5.0
+
+
+class ZenohOptionsSpec(_CarrierOptions):
+    mode: Literal["peer", "client"] = "peer"
+    listen: Endpoints | None = None
+    connect: Endpoints = Field(default_factory=list)
+    config_file: str | None = None
+    config: dict[str, Any] = Field(default_factory=dict)
+    multicast_scouting: bool = False
+
+    @model_validator(mode="after")
+    def _client_and_file(self):
+        if self.mode == "client" and not self.connect:
+            raise field_error("mode", self.mode, "a client needs connect = [\"tcp/<router>:7447\"], "
+                              "the router(s) to connect to")
+        if self.config_file is not None and not Path(self.config_file).is_file():
+            raise field_error("config_file", self.config_file, "no such file")
+        return self
+
+
+class CanOptionsSpec(_CarrierOptions):
+    interface: Literal["remote", "virtual", "socketcan"] = "remote"
+    server: str | None = Field(None, pattern="://")
+    server_impl: Literal["python-can-remote", "relay"] = "python-can-remote"
+    channel: str | None = None
+    segments: Literal["per_controller", "shared"] = "per_controller"
+    fd: bool = False
+    brs: bool = True
+    encoding: Literal["float64", "float32", "scaled"] = "float64"
+    bits: int = Field(16, ge=2, le=64)
+    scale: float = Field(1e-3, gt=0)
+    offset: float = 0.0
+    dbc: str | None = None
+    base_id: CanId = 0x100
+    extended_ids: bool = False
+
+    @model_validator(mode="after")
+    def _channel(self):
+        if self.interface == "socketcan" and not self.channel:
+            raise field_error("interface", self.interface, "socketcan needs channel, e.g. \"can0\"")
+        return self
+
+
+def _options_table(model):
+    """Validate a carrier table with its model but keep the user's table as given (the
+    carriers read the table; defaults stay theirs)."""
+    def check(v: Any):
+        if isinstance(v, dict):
+            _nested(model, v)
+        return v
+    return Annotated[dict[str, Any], BeforeValidator(check)]
+
+
+class NetworkSpec(_Strict):
     carrier: Literal["inproc", "zenoh", "can"] = "inproc"
     delay: DelaySpec | None = None
     loss: LossSpec | None = None
     initial_history: InitialHistory = "hold_initial"
-    timeout: float = Field(10.0, gt=0)
-    zenoh: dict[str, Any] = Field(default_factory=dict)
-    can: dict[str, Any] = Field(default_factory=dict)
-    buses: dict[str, CanBus] = Field(default_factory=dict)
+    timeout: Timeout = 10.0
+    zenoh: _options_table(ZenohOptionsSpec) = Field(default_factory=dict)
+    can: _options_table(CanOptionsSpec) = Field(default_factory=dict)
+    buses: dict[str, CanBusSpec] = Field(default_factory=dict)
 
 
 class Scattering(_Strict):
-    b: float = Field(gt=0)
+    b: float = Field(gt=0)      # wave impedance
 
 
 class SwitchPhase(_Strict):
-    edges: list[list[Any]]
-    dwell: float = Field(gt=0)
+    edges: Bounded(list[Any], L.MAX_EDGES)
+    dwell: PositiveSeconds
 
 
 class GraphSpec(_Strict):
     topology: Literal["ring", "line", "path", "star", "complete", "random", "edges"] = "edges"
-    edges: list[list[Any]] | None = None
+    edges: Bounded(list[Any], L.MAX_EDGES) | None = None
     directed: bool = False
-    p: float | None = Field(None, ge=0, le=1)      # random: edge probability
-    seed: int | None = None
+    p: Probability | None = None                   # random: edge probability
+    seed: Seed | None = None
     delay: DelaySpec | None = None
     weight: float = 1.0
-    schedule: list[SwitchPhase] | None = None
+    schedule: Bounded(SwitchPhase) | None = None
     schedule_function: str | None = None           # "module:function" of t → edge list
     scattering: Scattering | None = None
     loss: LossSpec | None = None
 
 
-class AgentPlant(_Strict):
-    fmu: str
-    fmi_version: Literal[2, 3] | None = None
-    interface: Literal["auto", "cs", "me"] = "auto"
-    parameters: dict[str, Any] = Field(default_factory=dict)
-    start: dict[str, Any] = Field(default_factory=dict)
-    period: float | None = Field(None, gt=0)
-
-
-class AgentController(_Strict):
-    plugin: str
-    process: bool = False
-    parameters: dict[str, Any] = Field(default_factory=dict)
-    period: float | None = Field(None, gt=0)
-
-
 class Agents(_Strict):
     """N agents (plant + controller each) coupled over a graph."""
-    n: int = Field(ge=1)
-    plant: AgentPlant
-    controller: AgentController
+    n: int = Field(ge=1, le=L.MAX_AGENTS)
+    plant: AgentPlantSpec
+    controller: AgentControllerSpec
     output: Union[str, list[str]]
     input: Union[str, list[str]]
     graph: GraphSpec
-    plant_names: list[str] | None = None
-    controller_names: list[str] | None = None
+    plant_names: Bounded(str, L.MAX_AGENTS) | None = None
+    controller_names: Bounded(str, L.MAX_AGENTS) | None = None
 
 
 class Verdict(_Strict):
     """Criteria of the verdict (see cosim.metrics)."""
     signal: Union[str, list[str], None] = None
-    after: float | None = None
+    after: Seconds | None = None
     tol: float = Field(1e-3, gt=0)
     expect: Literal["synchronized", "anti-synchronized", "converged to rest", "bounded",
                     "diverged"] | None = None
@@ -293,10 +447,10 @@ class Verdict(_Strict):
 
 class Scenario(_Strict):
     simulation: Simulation
-    plant: list[Plant] = Field(default_factory=list)
+    plant: list[PlantSpec] = Field(default_factory=list)
     controller: list[ControllerSpec] = Field(default_factory=list)
     connection: list[Connection] = Field(default_factory=list)
-    network: Network = Field(default_factory=Network)
+    network: NetworkSpec = Field(default_factory=NetworkSpec)
     agents: Agents | None = None
     verdict: Verdict | None = None
     description: str | None = None
@@ -321,6 +475,191 @@ def _unique(names: list[str], section: str) -> None:
         if n in seen:
             raise ValueError(f"[[{section}]] #{i + 1}: name {n!r} is used twice")
         seen.add(n)
+
+
+# -- error messages ----------------------------------------------------------------------
+# pydantic's errors become one sentence: file, key path (array entries by name), the value
+# as the user wrote it, and what is expected — no pydantic type names or error codes.
+
+_SIMPLE = {"float_type": "a number", "float_parsing": "a number", "finite_number": "a finite number",
+           "int_type": "a whole number", "int_parsing": "a whole number",
+           "int_from_float": "a whole number", "bool_type": "true or false",
+           "bool_parsing": "true or false", "string_type": "a string",
+           "list_type": "a list [...]", "dict_type": "a table {...}", "model_type": "a table {...}",
+           "model_attributes_type": "a table {...}", "string_too_short": "a non-empty string"}
+_PATTERNS = {"://": "a URL such as \"ws://127.0.0.1:54701\"",
+             r"^[A-Za-z0-9_.-]+$": "a name of letters, digits, '_', '.' and '-'"}
+_LIMITS = " (a limit: docs/scenario.md, Limits)"
+
+
+def _is_tag(item) -> bool:
+    """pydantic puts union members and validators into error locations ('float',
+    'list[str]', 'function-after[...]', 'ConstantDelaySpec'); they are not keys."""
+    return isinstance(item, str) and (item in ("float", "int", "bool", "str", "none")
+                                      or "[" in item or item[:1].isupper())
+
+
+def _num(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def show(value: Any, width: int = 60) -> str:
+    """A value in a message: numbers as numbers (never np.float64(…)), short."""
+    if hasattr(value, "item") and hasattr(value, "dtype") and getattr(value, "ndim", 1) == 0:
+        value = value.item()          # numpy scalar → int/float/bool
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _expect(err: dict) -> str | None:
+    t, ctx = err["type"], err.get("ctx") or {}
+    if t in _SIMPLE:
+        return _SIMPLE[t]
+    if t == "literal_error":
+        return "one of " + str(ctx.get("expected", ""))
+    for kind, op in (("greater_than", ">"), ("greater_than_equal", ">="), ("less_than", "<"),
+                     ("less_than_equal", "<=")):
+        if t == kind:
+            bound = next(iter(ctx.values()))
+            hint = _LIMITS if (op.startswith("<") and bound > 1) or \
+                bound in (L.MIN_TICK, L.MIN_BITRATE) else ""
+            return f"a number {op} {_num(bound)}{hint}"
+    if t == "too_long":
+        return f"at most {ctx.get('max_length')} entries{_LIMITS}"
+    if t == "too_short":
+        return f"at least {ctx.get('min_length')} entries"
+    if t == "string_pattern_mismatch":
+        return _PATTERNS.get(ctx.get("pattern"), f"a string matching {ctx.get('pattern')}")
+    return None
+
+
+def _plain(err: dict, group: list[dict] | None = None) -> str:
+    """What is wrong, in words."""
+    t = err["type"]
+    if t == "cosim_field":
+        return err["ctx"]["text"]
+    if t in ("value_error", "assertion_error"):
+        return err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    expected = []
+    for e in group or [err]:
+        x = _expect(e)
+        if x and x not in expected:
+            expected.append(x)
+    if expected:
+        return "expected " + " or ".join(expected)
+    return err["msg"]
+
+
+def _first_error(errors: list[dict]) -> tuple[dict, list[dict]]:
+    """The error to report, and the errors of the same key (a union's members). A
+    misspelt required key is reported as the unknown key it is, not as a missing one."""
+    missing = {e["loc"][:-1] for e in errors if e["type"] == "missing"}
+    err = next((e for e in errors if e["type"] == "extra_forbidden" and e["loc"][:-1] in missing),
+               errors[0])
+    key = tuple(x for x in err["loc"] if not _is_tag(x))
+    return err, [e for e in errors if tuple(x for x in e["loc"] if not _is_tag(x)) == key]
+
+
+def _nested(model, v: Any, note: str = ""):
+    """Validate a table against `model` inside a field validator; an error names the key
+    inside the table (e.g. network.delay.mean)."""
+    try:
+        return model.model_validate(v)
+    except ValidationError as exc:
+        err, group = _first_error(exc.errors())
+        loc = tuple(x for x in err["loc"] if not _is_tag(x))
+        value = err.get("input")
+        if err["type"] == "cosim_field":
+            loc += _as_loc(err["ctx"]["field"])
+            value = err["ctx"]["value"]
+        if err["type"] == "extra_forbidden":
+            known = [f.alias or n for n, f in model.model_fields.items()]
+            raise PydanticCustomError("cosim_field", "{text}", {
+                "field": loc, "value": value, "unknown": True,
+                "text": did_you_mean(str(loc[-1]), known)}) from None
+        raise field_error(loc, value, _plain(err, group) + note) from None
+
+
+def _as_loc(field) -> tuple:
+    return tuple(field) if isinstance(field, (tuple, list)) else tuple(str(field).split("."))
+
+
+def _describe_error(path: Path | str, raw: dict, exc: ValidationError) -> str:
+    return f"{path}: {explain(exc, raw)}"
+
+
+def explain(exc: ValidationError, raw: Any = None) -> str:
+    """One validation error as `key = value: what is expected` (keys found in `raw`, the
+    data validated, name array entries by their name)."""
+    err, group = _first_error(exc.errors())
+    kind = err["type"]
+    loc = tuple(err.get("loc", ()))
+    value = err.get("input")
+    if kind == "cosim_field":
+        loc += _as_loc(err["ctx"]["field"])
+        value = err["ctx"]["value"]
+    keys: list[str] = []
+    node: Any = raw if raw is not None else {}
+    for i, item in enumerate(loc):
+        if isinstance(item, int):
+            entry = node[item] if isinstance(node, list) and item < len(node) else None
+            name = entry.get("name") if isinstance(entry, dict) else None
+            label = name if isinstance(name, str) and name and "." not in name else item
+            if keys:
+                keys[-1] += f"[{label}]"
+            else:
+                keys.append(f"[{label}]")
+            node = entry
+        elif isinstance(node, dict) and item in node:
+            keys.append(item)
+            node = node[item]
+        elif not _is_tag(item) or (kind == "missing" and i == len(loc) - 1):
+            keys.append("from" if item == "from_" else str(item))
+            node = None
+    where = ".".join(keys) or "(top level)"
+    if kind == "extra_forbidden":
+        return f"unknown key {where!r}" + did_you_mean(keys[-1], _known_keys(keys))
+    if kind == "cosim_field" and err["ctx"].get("unknown"):
+        return f"unknown key {where!r}" + err["ctx"]["text"]
+    if kind == "missing":
+        return f"{where}: required key is missing"
+    msg = _plain(err, group)
+    if kind == "literal_error" and isinstance(value, str):
+        import re
+        expected = re.findall(r"'([^']*)'", str(err.get("ctx", {}).get("expected", "")))
+        hint = did_you_mean(value, expected)
+        if hint.startswith(" (did"):
+            msg += hint
+    return f"{where} = {show(value)}: {msg}"
+
+
+def _known_keys(keys: list[str]) -> list[str]:
+    """Field names of the section that held an unknown key (for 'did you mean')."""
+    model: Any = Scenario
+    for k in keys[:-1]:
+        base = k.split("[")[0]
+        fields = getattr(model, "model_fields", {})
+        field = fields.get(base) or fields.get(base + "_")
+        if field is None:
+            return []
+        for candidate in _unwrap(field.annotation):
+            if hasattr(candidate, "model_fields"):
+                model = candidate
+                break
+        else:
+            return []
+    fields = getattr(model, "model_fields", {})
+    return [(f.alias or n) for n, f in fields.items()]
+
+
+def _unwrap(ann) -> list:
+    args = getattr(ann, "__args__", None)
+    if not args:
+        return [ann]
+    out = []
+    for a in args:
+        out.extend(_unwrap(a))
+    return out
 
 
 # -- loading -----------------------------------------------------------------------------
@@ -390,75 +729,6 @@ def _pick(entries: list, part: str, here: str, source: str):
             return entry
     names = [e.get("name", "") for e in entries if isinstance(e, dict)]
     raise BadInput(f"{source} {here}: no entry named {part!r}" + did_you_mean(part, names))
-
-
-def _describe_error(path: Path | str, raw: dict, exc: ValidationError) -> str:
-    err = exc.errors()[0]
-    loc = err.get("loc", ())
-    keys: list[str] = []
-    node: Any = raw
-    for item in loc:
-        if isinstance(node, list) and isinstance(item, int):
-            entry = node[item] if item < len(node) else None
-            label = entry.get("name") if isinstance(entry, dict) and "name" in entry else None
-            keys[-1] = f"{keys[-1]}[{item}]" + (f" ({label})" if label else "")
-            node = entry
-        elif isinstance(item, str):
-            # pydantic names union members (e.g. 'float', 'ConstantDelay'); skip those
-            if isinstance(node, dict) and item in node or not keys or item.islower() or "_" in item:
-                if isinstance(node, dict) and item not in node and item[:1].isupper():
-                    continue
-                keys.append(item if item != "from_" else "from")
-                node = node.get(item) if isinstance(node, dict) else None
-        else:
-            keys.append(str(item))
-    where = ".".join(keys) or "(top level)"
-    kind = err.get("type", "")
-    msg = err.get("msg", "invalid")
-    value = err.get("input")
-    if kind == "extra_forbidden":
-        return f"{path}: unknown key {where!r}" + did_you_mean(keys[-1], _known_keys(keys))
-    if kind == "missing":
-        return f"{path}: {where}: required key is missing"
-    msg = msg.removeprefix("Value error, ")
-    if kind == "literal_error":
-        import re
-        expected = re.findall(r"'([^']*)'", str(err.get("ctx", {}).get("expected", "")))
-        hint = did_you_mean(str(value), expected) if isinstance(value, str) else ""
-        if hint.startswith(" (did"):
-            msg += hint
-    if isinstance(value, (dict, list)):
-        return f"{path}: {where}: {msg}"
-    return f"{path}: {where} = {value!r}: {msg}"
-
-
-def _known_keys(keys: list[str]) -> list[str]:
-    """Field names of the section that held an unknown key (for 'did you mean')."""
-    model: Any = Scenario
-    for k in keys[:-1]:
-        base = k.split("[")[0]
-        field = getattr(model, "model_fields", {}).get(base) or getattr(model, "model_fields", {}).get(base + "_")
-        if field is None:
-            return []
-        ann = field.annotation
-        for candidate in _unwrap(ann):
-            if hasattr(candidate, "model_fields"):
-                model = candidate
-                break
-        else:
-            return []
-    fields = getattr(model, "model_fields", {})
-    return [(f.alias or n) for n, f in fields.items()]
-
-
-def _unwrap(ann) -> list:
-    args = getattr(ann, "__args__", None)
-    if not args:
-        return [ann]
-    out = []
-    for a in args:
-        out.extend(_unwrap(a))
-    return out
 
 
 def validate(raw: dict, path: str | Path = "<scenario>") -> Scenario:

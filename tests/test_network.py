@@ -102,14 +102,14 @@ def test_gilbert_elliott_burst_loss_rate_and_bursts():
 def test_table_and_function_delays():
     clock = Clock(0.01)
     rng = np.random.default_rng(0)
-    tab = make_delay(sc.TableDelay(model="table", t=[0.0, 1.0], delay=[0.1, 0.5]), clock, rng, "x")
+    tab = make_delay(sc.TableDelaySpec(model="table", t=[0.0, 1.0], delay=[0.1, 0.5]), clock, rng, "x")
     assert tab.delivery(0) == 10
     assert tab.delivery(50) == 50 + 30           # t = 0.5 s → 0.3 s
-    fn = make_delay(sc.FunctionDelay(model="function", expr="0.2 + 0.1*sin(2*pi*t)"), clock, rng, "x")
+    fn = make_delay(sc.FunctionDelaySpec(model="function", expr="0.2 + 0.1*sin(2*pi*t)"), clock, rng, "x")
     assert fn.delivery(0) == 20
     assert fn.delivery(25) == 25 + 30            # sin(π/2) = 1
     with pytest.raises(BadInput):
-        make_delay(sc.FunctionDelay(model="function", expr="0.2 +"), clock, rng, "x")
+        make_delay(sc.FunctionDelaySpec(model="function", expr="0.2 +"), clock, rng, "x")
 
 
 def test_delay_not_representable_in_ticks():

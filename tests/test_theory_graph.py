@@ -137,10 +137,10 @@ def test_undirected_cycle_fails_only_the_unique_path_hypotheses():
 
 
 def test_non_constant_delays_and_loss():
-    from cosim.scenario import JitterDelay
+    from cosim.scenario import JitterDelaySpec
     ring = graph_edges(GraphSpec(topology="ring", directed=True), 3)
     r = check_hypotheses(ring, 3, law="output_sync",
-                         default_delay=JitterDelay(model="jitter", mean=0.1, std=0.01))
+                         default_delay=JitterDelaySpec(model="jitter", mean=0.1, std=0.01))
     assert not r.theorem("5").applies
     assert "not constant" in " ".join(r.theorem("5").reasons)
     r = check_hypotheses(ring, 3, law="output_sync", lossy=True)
