@@ -7,6 +7,7 @@ A user error prints one line; `--debug` shows the traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -55,27 +56,34 @@ def make_parser() -> argparse.ArgumentParser:
     subs = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     b = _sub(subs, "build", "build the plant FMUs in fmus/ (all, or the named ones) and print each .fmu path")
-    b.add_argument("models", nargs="*", metavar="MODEL")
+    b.add_argument("models", nargs="*", metavar="MODEL",
+                   help="built-in model names (folders of fmus/); default: all")
     b.add_argument("--fmi", type=int, choices=(2, 3), action="append", help="FMI version(s) (default both)")
 
     o = _sub(subs, "orchestrate", "run one scenario; write results.parquet, run.json and plots to DIR")
-    o.add_argument("scenario")
+    o.add_argument("scenario", help="the scenario file (TOML)")
     o.add_argument("--out", default=None, help="results folder (default runs/<scenario name>)")
-    o.add_argument("--carrier", choices=("inproc", "zenoh", "can"), default=None)
+    o.add_argument("--carrier", choices=("inproc", "zenoh", "can"), default=None,
+                   help="what carries the messages of process = true controllers (default: "
+                        "network.carrier of the scenario); results are identical for every carrier")
     o.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value (dotted path), e.g. network.delay=0.5")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
     s = _sub(subs, "sweep", "run a grid of scenario variants in parallel; one row of metrics per run")
-    s.add_argument("scenario")
-    s.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", required=True)
-    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("scenario", help="the scenario file (TOML)")
+    s.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", required=True,
+                   help="a dotted key (as for --set) and its values; several --vary span a grid, "
+                        "e.g. network.delay=0.1,0.5")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value in every run (dotted path)")
     s.add_argument("--workers", type=_positive_int, default=None, help="processes (default: cores)")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, help="sweep folder: sweep.parquet, runs/<id>/, report.html")
 
     c = _sub(subs, "check", "validate a scenario; report the graph's hypotheses and which theorems apply")
-    c.add_argument("scenario")
-    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("scenario", help="the scenario file (TOML)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value (dotted path), e.g. network.delay=0.5")
 
     k = _sub(subs, "controller", "host one plug-in controller as its own process")
     try:
@@ -85,7 +93,7 @@ def make_parser() -> argparse.ArgumentParser:
         k.add_argument("args", nargs="*")
 
     r = _sub(subs, "report", "plots and an HTML report of a run or a sweep")
-    r.add_argument("dir")
+    r.add_argument("dir", help="a run folder (run.json) or a sweep folder (sweep.parquet)")
     return p
 
 
@@ -223,6 +231,19 @@ COMMANDS = {"build": cmd_build, "orchestrate": cmd_orchestrate, "check": cmd_che
 
 
 def main(argv: list[str] | None = None) -> int:
+    code = 0
+    try:
+        code = _run(argv)
+        sys.stdout.flush()          # a closed pipe shows up here, not at interpreter exit
+    except BrokenPipeError:
+        # the reader went away (`cosim check … | head`): stop quietly with the usual code;
+        # stdout goes to devnull so the interpreter's final flush does not raise again
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    return code
+
+
+def _run(argv: list[str] | None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
     try:
