@@ -168,7 +168,7 @@ def cmd_orchestrate(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from .resolve import resolve
+    from .resolve import delay_note, resolve
     from .scenario import load_scenario
     scenario, raw = load_scenario(args.scenario, args.set)
     plan = resolve(scenario, args.scenario, raw)
@@ -199,7 +199,8 @@ def cmd_check(args) -> int:
         delay = "local" if l.local else (l.delay if l.delay is not None else 0)
         if hasattr(delay, "model_dump"):
             delay = delay.model_dump()
-        print(f"  {l.name}  delay {delay}")
+        note = delay_note(plan, l)
+        print(f"  {l.name}  delay {delay}" + (f"\n      {note}" if note else ""))
     if plan.agents is not None:
         try:
             from .hypotheses import check_plan

@@ -21,7 +21,9 @@ from typing import Any, Callable
 
 import networkx as nx
 
+from . import limits as L
 from .errors import BadInput
+from .scenario import delay_value
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,11 @@ def parse_edge_list(entries: list[list[Any]], n: int, directed: bool, where: str
         d_ij = d_ji = None
         if rest and isinstance(rest[0], dict):
             opts = dict(rest[0])
-            weight = float(opts.pop("weight", 1.0))
+            weight = opts.pop("weight", 1.0)
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) \
+                    or not math.isfinite(weight):
+                raise BadInput(f"{here}.weight = {weight!r}: expected a finite number")
+            weight = float(weight)
             d_ij = opts.pop("delay", None)
             d_ji = opts.pop("delay_back", d_ij)
             if opts:
@@ -90,6 +96,9 @@ def parse_edge_list(entries: list[list[Any]], n: int, directed: bool, where: str
             d_ji = rest[1] if len(rest) > 1 else d_ij
             if len(rest) > 2:
                 raise BadInput(f"{here} = {entry!r}: too many entries")
+        # a delay here is checked like any `delay = …` key (a number or a model table)
+        d_ij = None if d_ij is None else delay_value(d_ij, f"{here}.delay")
+        d_ji = None if d_ji is None else delay_value(d_ji, f"{here}.delay")
         pair = (i, j) if directed else (min(i, j), max(i, j))
         if pair in seen:
             raise BadInput(f"{here} = {entry!r}: edge {i}-{j} is listed twice")
@@ -214,6 +223,9 @@ def schedule_from_function(fn: Callable[[float], list], n: int, directed: bool, 
     if not (step > 0 and horizon > 0):
         raise BadInput(f"{where}: step and horizon must be > 0")
     k_end = int(math.ceil(horizon / step - 1e-9))
+    if k_end > L.MAX_SCHEDULE_SAMPLES:
+        raise BadInput(f"{where}: sampled on every step, {k_end} steps is more than the limit of "
+                       f"{L.MAX_SCHEDULE_SAMPLES:.0e}; use a longer step or a schedule of phases")
     phases: list[Phase] = []
     last_key = None
     for k in range(k_end):

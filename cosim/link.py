@@ -11,6 +11,7 @@ link (delivery tick = max(drawn, previous delivery)); with "reorder" it may be.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -56,12 +57,14 @@ class FunctionOfTimeDelay(DelayModel):
     def delivery(self, send_tick: int) -> int:
         t = self.clock.time(send_tick)
         try:
-            d = float(self.fn(t))
+            with np.errstate(all="ignore"):      # an overflow is reported below, by name
+                d = float(self.fn(t))
         except Exception as exc:  # noqa: BLE001 - the user's expression or table
             raise RunFailure(f"{self.label} delay failed at t = {t:g} s: {exc}", time=t) from None
         if not math.isfinite(d) or d < 0:
-            raise RunFailure(f"{self.label} delay at t = {t:g} s is {d!r}; it must be >= 0", time=t)
-        return send_tick + self.clock.ceil(d)
+            raise RunFailure(f"{self.label} delay at t = {t:g} s is {d!r}; it must be a finite "
+                             "number of seconds >= 0", time=t)
+        return send_tick + self.clock.ceil(d)      # beyond MAX_TICKS: never delivered
 
     def describe(self) -> dict:
         return {"model": self.label}
@@ -89,6 +92,21 @@ class JitterDelay(DelayModel):
     def describe(self) -> dict:
         return {"model": "jitter", "mean": self.mean, "std": self.std,
                 "order": "preserve" if self.fifo else "reorder"}
+
+
+@functools.lru_cache(maxsize=64)
+def fifo_mean_delay(clock_tick: float, mean: float, std: float, lo: float, hi: float | None,
+                    send_every: int, n: int = 20000) -> float:
+    """Mean delay (s) of an order-preserving jitter link sending every `send_every` ticks:
+    a seeded Monte-Carlo of `JitterDelay` itself. Holding a message behind an earlier,
+    later-drawn one only ever adds delay, so this exceeds the requested mean (0.2 s, std
+    0.05 s, sent every 1 ms: ≈ 0.29 s)."""
+    j = JitterDelay(Clock(clock_tick), mean, std, lo, hi, "preserve", np.random.default_rng(0))
+    total = 0
+    for i in range(n):
+        k = i * send_every
+        total += j.delivery(k) - k
+    return total / n * clock_tick
 
 
 def is_zero_delay(spec) -> bool:
@@ -150,11 +168,13 @@ def expression_function(expr: str, where: str):
     def fn(t):
         return eval(code, env, {"t": t})  # noqa: S307 - restricted namespace, user's own scenario
     try:
-        d0 = float(fn(0.0))
+        with np.errstate(all="ignore"):
+            d0 = float(fn(0.0))
     except Exception as exc:  # noqa: BLE001
         raise BadInput(f"{where} = {expr!r}: evaluating it at t = 0 failed: {exc}") from None
     if not math.isfinite(d0) or d0 < 0:
-        raise BadInput(f"{where} = {expr!r}: the delay at t = 0 is {d0!r}; it must be >= 0")
+        raise BadInput(f"{where} = {expr!r}: the delay at t = 0 is {d0!r}; it must be a finite "
+                       "number of seconds >= 0")
     return fn
 
 

@@ -363,8 +363,8 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
             key = exc.args[0]
             raise BadInput(f"{where}.parameters.{key}: plug-in {c.plugin!r} has no parameter {key!r}"
                            + did_you_mean(key, cls.parameters)) from None
-        except ValueError as exc:
-            raise BadInput(f"{where}.parameters: {exc}") from None
+        except (ValueError, TypeError) as exc:      # TypeError: a table where a number goes
+            raise BadInput(f"{where}.parameters: plug-in {c.plugin!r} rejects them: {exc}") from None
         if c.plant is not None and c.plant not in by_plant:
             raise BadInput(f"{where}.plant = {c.plant!r}: no such plant" + did_you_mean(c.plant, by_plant))
         period = step if c.period is None else clock.exact(c.period, f"{where}.period", False)
@@ -562,6 +562,20 @@ def _check_link_models(links: list[LinkPlan], sc: Scenario, clock: Clock, conns:
                            "{model = ...} table")
         make_delay(l.delay, clock, rng, where)
         make_loss(l.loss, rng)
+
+
+def delay_note(plan: Plan, link: LinkPlan) -> str:
+    """What `cosim check` adds to a link's delay: the mean an order-preserving jitter link
+    really has (it exceeds the requested mean), else ""."""
+    from . import scenario as s
+    from .link import fifo_mean_delay
+    d = link.delay
+    if not isinstance(d, s.JitterDelaySpec) or d.order != "preserve" or d.std == 0 or link.local:
+        return ""
+    src = {c.name: c.period for c in plan.controllers} | {p.name: p.period for p in plan.plants}
+    mean = fifo_mean_delay(plan.clock.tick, d.mean, d.std, d.min, d.max, src[link.src.component])
+    return (f"order preserved: mean delay ≈ {mean:.3g} s, not {d.mean:g} s — a message waits "
+            "behind an earlier one drawn later; order = \"reorder\" keeps each drawn delay")
 
 
 def _check_delay(delay, clock: Clock, step: int, where: str) -> None:

@@ -167,6 +167,19 @@ def _delay(v: Any):
 DelaySpec = Annotated[Any, BeforeValidator(_delay)]
 
 
+def delay_value(v: Any, where: str):
+    """A delay written where the schema does not reach (an edge-list entry), validated as a
+    `delay = …` key is: seconds as a float, or a *DelaySpec."""
+    try:
+        return _delay(v)
+    except PydanticCustomError as exc:
+        ctx = exc.context or {}
+        key = ".".join(str(x) for x in _as_loc(ctx.get("field", ())))
+        raise BadInput(f"{where}.{key} = {show(ctx.get('value'))}: {ctx.get('text', exc)}") from None
+    except ValueError as exc:
+        raise BadInput(f"{where} = {show(v)}: {exc}") from None
+
+
 class BernoulliLossSpec(_Strict):
     model: Literal["bernoulli"]
     p: Probability
@@ -727,7 +740,7 @@ def _pick(entries: list, part: str, here: str, source: str):
     for entry in entries:
         if isinstance(entry, dict) and entry.get("name") == part:
             return entry
-    names = [e.get("name", "") for e in entries if isinstance(e, dict)]
+    names = [e["name"] for e in entries if isinstance(e, dict) and isinstance(e.get("name"), str)]
     raise BadInput(f"{source} {here}: no entry named {part!r}" + did_you_mean(part, names))
 
 

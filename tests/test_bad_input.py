@@ -141,7 +141,7 @@ topology = "line"
      ["controller[c1]", "boom in init"]),
     (BASE.replace('sense = { y = "dq" }\n', '') +
      '\n[[connection]]\nfrom = "p1.dq"\nto = "c1.y"\ndelay = { model = "function", expr = "0.1 - 1" }\n',
-     ["connection[0].delay", "must be >= 0"]),
+     ["connection[0].delay", ">= 0"]),
     (BASE.replace("step = 0.001", "step = 0.001\nseed = -1"), ["simulation.seed"]),
     ("[simulation]\nstop_time = 1.0\nstep = 0.1\n", ["no plants"]),
 ])
