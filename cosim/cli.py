@@ -53,7 +53,8 @@ def _sub(subs, name: str, help: str):
 def make_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cosim", description="Co-simulation workbench for networked, passivity-based control.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    subs = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    subs = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
+                            help="`cosim COMMAND --help` shows its options and an example")
 
     b = _sub(subs, "build", "build the plant FMUs in fmus/ (all, or the named ones) and print each .fmu path")
     b.add_argument("models", nargs="*", metavar="MODEL",

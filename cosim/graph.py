@@ -123,6 +123,11 @@ def graph_edges(spec, n: int, where: str = "agents.graph", entries=None) -> list
                            "(ring, line, star, complete, random)")
         return parse_edge_list(spec.edges, n, spec.directed, f"{where}.edges")
     pairs = topology_pairs(spec.topology, n, spec.directed, spec.p, spec.seed, where)
+    links = len(pairs) * (1 if spec.directed else 2)
+    if links > L.MAX_EDGES:
+        raise BadInput(f"{where}.topology = {spec.topology!r}: {links} directed edges for n = {n} "
+                       f"agents is more than the limit of {L.MAX_EDGES} (one link each); use fewer "
+                       "agents or a sparser topology")
     return parse_edge_list([[i, j] for i, j in pairs], n, spec.directed, where)
 
 

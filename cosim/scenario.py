@@ -8,6 +8,7 @@ variables, plug-ins and ports exist is checked when the scenario is resolved
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
@@ -159,7 +160,7 @@ def _delay(v: Any):
         if not math.isfinite(v) or v < 0:
             raise ValueError("a delay must be a finite number of seconds >= 0")
         if v > L.MAX_SECONDS:
-            raise ValueError(f"a delay is at most {L.MAX_SECONDS:g} s (see Limits)")
+            raise ValueError(f"a delay is at most {L.MAX_SECONDS:g} s{_LIMITS}")
         return float(v)
     return _pick_model(v, _DELAY_MODELS, "delay")
 
@@ -585,6 +586,9 @@ def _nested(model, v: Any, note: str = ""):
         if err["type"] == "cosim_field":
             loc += _as_loc(err["ctx"]["field"])
             value = err["ctx"]["value"]
+        if err["type"] == "missing":
+            raise PydanticCustomError("cosim_field", "{text}", {
+                "field": loc, "value": None, "missing": True, "text": note}) from None
         if err["type"] == "extra_forbidden":
             known = [f.alias or n for n, f in model.model_fields.items()]
             raise PydanticCustomError("cosim_field", "{text}", {
@@ -617,7 +621,7 @@ def explain(exc: ValidationError, raw: Any = None) -> str:
         if isinstance(item, int):
             entry = node[item] if isinstance(node, list) and item < len(node) else None
             name = entry.get("name") if isinstance(entry, dict) else None
-            label = name if isinstance(name, str) and name and "." not in name else item
+            label = name if isinstance(name, str) and re.fullmatch(r"[\w-]+", name) else item
             if keys:
                 keys[-1] += f"[{label}]"
             else:
@@ -634,11 +638,10 @@ def explain(exc: ValidationError, raw: Any = None) -> str:
         return f"unknown key {where!r}" + did_you_mean(keys[-1], _known_keys(keys))
     if kind == "cosim_field" and err["ctx"].get("unknown"):
         return f"unknown key {where!r}" + err["ctx"]["text"]
-    if kind == "missing":
-        return f"{where}: required key is missing"
+    if kind == "missing" or kind == "cosim_field" and err["ctx"].get("missing"):
+        return f"{where}: required key is missing" + (err.get("ctx") or {}).get("text", "")
     msg = _plain(err, group)
     if kind == "literal_error" and isinstance(value, str):
-        import re
         expected = re.findall(r"'([^']*)'", str(err.get("ctx", {}).get("expected", "")))
         hint = did_you_mean(value, expected)
         if hint.startswith(" (did"):
