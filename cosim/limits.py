@@ -12,7 +12,6 @@ MIN_TICK = 1e-9                 # s: the finest time resolution (step, simulatio
 MAX_TICKS = 10**15              # ticks of a run or of one delay: < 2**53, so k·tick and
                                 # k + d stay exact in float64 and far inside int64
 MAX_STEPS = 10**9               # macro steps of a run (stop_time / step)
-MAX_ROWS = 10**7                # recorded rows (steps / record_every): metrics read them all
 MAX_DELAY_STEPS = 10**6         # a delay in macro steps: one buffer slot per step in flight
 MAX_SECONDS = 1e9               # any duration in seconds (≈ 31.7 years)
 MAX_TIMEOUT = 1e6               # s: carrier and step timeouts (threading waits overflow beyond)

@@ -419,16 +419,12 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
 
 
 def _check_run_length(sim, steps: int) -> None:
-    """Bounds on the steps of a run and the rows it records (cosim.limits)."""
+    """The steps of a run are bounded (cosim.limits); each costs time, not memory: rows
+    go to disk in blocks of flush_rows."""
     if steps > L.MAX_STEPS:
         raise BadInput(f"simulation.stop_time = {sim.stop_time!r}: {steps} steps of {sim.step!r} s "
                        f"is more than the limit of {L.MAX_STEPS:.0e} steps per run; use a longer "
                        "step or a shorter run")
-    rows = steps // sim.record_every + 1
-    if rows > L.MAX_ROWS:
-        raise BadInput(f"simulation.record_every = {sim.record_every}: {rows} recorded rows is more "
-                       f"than the limit of {L.MAX_ROWS:.0e}; record every "
-                       f"{-(-steps // L.MAX_ROWS)} steps or more")
 
 
 def _attach_scattering(c: ControllerPlan, agents: dict, where: str) -> None:

@@ -200,12 +200,12 @@ def test_limits_are_documented():
     doc = (ROOT / "docs" / "scenario.md").read_text()
     section = doc[doc.index("## Limits"):]
     section = section[: section.index("\n## ", 3)]
-    for text in ("1e-9 s", "1e9 s", "1e15", "1e9", "1e7", "1e6 steps", "1e6 s", "1 … 1000",
+    for text in ("1e-9 s", "1e9 s", "1e15", "1e9", "1e6 steps", "1e6 s", "1 … 1000",
                  "100000", "1000 … 20000000", "0x1FFFFFFF", "int64", "cosim/limits.py"):
         assert text in section, text
-    assert (L.MIN_TICK, L.MAX_SECONDS, L.MAX_TICKS, L.MAX_STEPS, L.MAX_ROWS, L.MAX_DELAY_STEPS,
+    assert (L.MIN_TICK, L.MAX_SECONDS, L.MAX_TICKS, L.MAX_STEPS, L.MAX_DELAY_STEPS,
             L.MAX_TIMEOUT, L.MAX_AGENTS, L.MAX_EDGES, L.MAX_TABLE, L.MIN_BITRATE, L.MAX_BITRATE) == \
-        (1e-9, 1e9, 10**15, 10**9, 10**7, 10**6, 1e6, 1000, 100_000, 100_000, 1000, 20_000_000)
+        (1e-9, 1e9, 10**15, 10**9, 10**6, 1e6, 1000, 100_000, 100_000, 1000, 20_000_000)
 
 
 # -- 6: numbers as numbers, no numpy warnings ---------------------------------------------
