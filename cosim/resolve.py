@@ -149,8 +149,10 @@ def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], 
     n = a.n
     pn = a.plant_names or [f"p{i}" for i in range(1, n + 1)]
     cn = a.controller_names or [f"c{i}" for i in range(1, n + 1)]
-    if len(pn) != n or len(cn) != n:
-        raise BadInput(f"agents.plant_names/controller_names need {n} names each")
+    for key, names in (("plant_names", pn), ("controller_names", cn)):
+        if len(names) != n:
+            raise BadInput(f"agents.{key} = {names!r}: needs one name per agent ({n}, agents.n), "
+                           f"not {len(names)}")
     outs, ins = _as_list(a.output), _as_list(a.input)
     plants, ctrls, conns = [], [], []
     for i in range(n):

@@ -55,7 +55,7 @@ def _scalar(v: Any):
         return v
     if isinstance(v, int):
         if not L.INT64_MIN <= v <= L.INT64_MAX:
-            raise ValueError(f"an integer here must fit in 64 bits (|n| < 2**63)")
+            raise ValueError("an integer here must fit in 64 bits (|n| < 2**63)")
         return v
     if isinstance(v, float):
         if not math.isfinite(v):
