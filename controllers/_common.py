@@ -83,7 +83,7 @@ class GainSchedule:
                 self.constant = float(spec)
             except (TypeError, ValueError):
                 raise ValueError(f"{name} = {spec!r}: give a number or a table "
-                                 "{{t = [...], value = [...]}}") from None
+                                 "{t = [...], value = [...]}") from None
             self.t = np.array([0.0])
             self.v = np.array([self.constant])
         if not np.all(np.isfinite(self.v)):

@@ -211,7 +211,7 @@ class CompiledLoop:
         t = m.clock.time(res.tick)
         if res.code == 2:
             var = plant.outputs[res.index]
-            raise plant.fail(f"output {var!r} is {self.outs[res.plant][res.index]!r}", t, var)
+            raise plant.fail(f"output {var!r} is {float(self.outs[res.plant][res.index])}", t, var)
         if res.code == 3:
             raise plant.fail("the FMU asked to terminate the simulation", t)
         raise plant.fail(f"the FMU returned status {res.status} in the compiled loop", t)

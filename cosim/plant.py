@@ -122,10 +122,10 @@ class FmuPlant:
         return entry
 
     def check_outputs(self, values: np.ndarray, t: float) -> None:
-        # 0·x is 0 for every finite x and NaN for NaN/±Inf: one ufunc and one reduction
-        if (values * 0.0).any():
+        # one ufunc and one reduction, and no floating-point warning for NaN/±Inf
+        if not np.isfinite(values).all():
             bad = int(np.flatnonzero(~np.isfinite(values))[0])
-            raise self.fail(f"output {self.outputs[bad]!r} is {values[bad]!r}", t, self.outputs[bad])
+            raise self.fail(f"output {self.outputs[bad]!r} is {float(values[bad])}", t, self.outputs[bad])
 
 
 class Fmi2CoSimPlant(FmuPlant):

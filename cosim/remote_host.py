@@ -611,26 +611,15 @@ def _log_master(text: str) -> None:
 
 
 def check_options(network) -> None:
-    """Validate `[network.zenoh]` and `[network.can]` of a scenario's `network` section without
-    opening anything (for `cosim check` and before a run starts); raises BadInput."""
+    """What the scenario schema cannot check of `[network.can]` without the file system:
+    that a named DBC file loads (the schema models ZenohOptionsSpec / CanOptionsSpec check
+    every key and value). For `cosim check` and before a run starts; raises BadInput."""
     from .carriers.can import CanOptions
-    from .carriers.zenoh import ZenohOptions
     from . import dbc as D
-    for kind, table in (("zenoh", getattr(network, "zenoh", {}) or {}),
-                        ("can", getattr(network, "can", {}) or {})):
-        t = dict(table)
-        common = {k: t.pop(k) for k in COMMON_KEYS if k in t}
-        Timeouts.from_options(getattr(network, "timeout", None), common)
-        if "spawn" in common and not isinstance(common["spawn"], bool):
-            raise BadInput(f"network.{kind}.spawn = {common['spawn']!r}: true or false")
-        if "run_id" in common and not (isinstance(common["run_id"], str) and common["run_id"]):
-            raise BadInput(f"network.{kind}.run_id = {common['run_id']!r}: a non-empty string")
-        if kind == "zenoh":
-            ZenohOptions.from_table(t)
-        else:
-            o = CanOptions.from_table(t)
-            if o.dbc:
-                D.load(o.dbc)
+    table = dict(getattr(network, "can", {}) or {})
+    o = CanOptions.from_table({k: v for k, v in table.items() if k not in COMMON_KEYS})
+    if o.dbc:
+        D.load(o.dbc)
 
 
 def make_remote_hosts(plan, carrier: str, make_runtime, out_dir: str | Path | None = None):

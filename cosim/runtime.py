@@ -191,7 +191,7 @@ class ControllerRuntime:
                 raise RunFailure(f"controller {self.name!r} output {name!r} has {vec.size} values "
                                  f"at t = {t:g} s; its port declares {port.size}",
                                  component=self.name, variable=name, time=t)
-            if (vec * 0.0).any():                              # NaN or ±Inf
+            if not np.isfinite(vec).all():                     # NaN or ±Inf
                 raise RunFailure(f"controller {self.name!r} output {name!r} is {vec.tolist()} "
                                  f"(not finite) at t = {t:g} s", component=self.name,
                                  variable=name, time=t)

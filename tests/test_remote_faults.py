@@ -189,17 +189,20 @@ def test_orchestrator_killed_a_hand_started_controller_leaves_within_the_timeout
 
 
 def test_carrier_tables_are_checked_before_anything_opens():
+    """The schema checks [network.zenoh] / [network.can]; the DBC file is loaded by
+    check_options — all before any session or process opens."""
     from types import SimpleNamespace
     from cosim.errors import BadInput
     from cosim.remote_host import check_options
-    ok = SimpleNamespace(timeout=10.0, zenoh={"spawn": False, "run_id": "lab", "connect_timeout": 5},
-                         can={"fd": True, "encoding": "scaled", "bits": 12, "scale": 0.01})
-    check_options(ok)
+    from cosim.scenario import validate
+    sim = {"stop_time": 1.0, "step": 0.1}
+    ok = {"zenoh": {"spawn": False, "run_id": "lab", "connect_timeout": 5},
+          "can": {"fd": True, "encoding": "scaled", "bits": 12, "scale": 0.01}}
+    check_options(validate({"simulation": sim, "network": ok}).network)
     for bad, match in [({"zenoh": {"mode": "router"}}, "peer"), ({"can": {"interface": "pcan"}}, "remote"),
-                       ({"can": {"encoding": "int"}}, "float64"), ({"zenoh": {"idle_timeout": -1}}, "positive"),
-                       ({"can": {"dbc": "/no/such.dbc"}}, "no such file"), ({"can": {"segmnts": 1}}, "did you mean")]:
-        net = SimpleNamespace(timeout=10.0, zenoh={}, can={})
-        for k, v in bad.items():
-            setattr(net, k, v)
+                       ({"can": {"encoding": "int"}}, "float64"), ({"zenoh": {"idle_timeout": -1}}, "idle_timeout"),
+                       ({"can": {"segmnts": 1}}, "did you mean")]:
         with pytest.raises(BadInput, match=match):
-            check_options(net)
+            validate({"simulation": sim, "network": bad})
+    with pytest.raises(BadInput, match="no such file"):
+        check_options(SimpleNamespace(timeout=10.0, zenoh={}, can={"dbc": "/no/such.dbc"}))

@@ -8,7 +8,6 @@ import subprocess
 import sys
 import warnings
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -238,8 +237,6 @@ _STEP_FAULTS = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason="needs np.errstate / float() in plant.py and runtime.py "
-                   "check_outputs (another engineer's files); see the report")
 @pytest.mark.parametrize("assignment,needle", _STEP_FAULTS)
 def test_step_faults_print_no_numpy_warning(tmp_path, capsys, assignment, needle):
     with warnings.catch_warnings(record=True) as caught:
@@ -307,42 +304,37 @@ def test_plant_and_controller_specs_are_one_each():
     assert own(sc.PlantSpec) & own(sc.AgentPlantSpec) == {"parameters", "start"}
 
 
+# (table, accepted): the verdicts of the carriers' former hand-written check, which the
+# schema models replaced (the two agreed on every one of these when both existed)
 CARRIER_TABLES = {
-    "zenoh": [{}, {"mode": "client"}, {"mode": "client", "connect": "tcp/1.2.3.4:7447"}, {"mode": "x"},
-              {"listen": ["nope"]}, {"listen": "tcp/0.0.0.0:0"}, {"config": 1},
-              {"config_file": "/nonexistent"}, {"multicast_scouting": 1}, {"heartbeat": 0},
-              {"heartbeat": True}, {"spawn": "yes"}, {"run_id": ""}, {"run_id": "r"}, {"mdoe": 1},
-              {"connect_timeout": 5}],
-    "can": [{}, {"interface": "virtual"}, {"interface": "socketcan"},
-            {"interface": "socketcan", "channel": "vcan0"}, {"interface": "x"}, {"segments": "shared"},
-            {"segments": "y"}, {"server": "ws://127.0.0.1:1"}, {"server": "host"}, {"fd": 1},
-            {"brs": False}, {"extended_ids": "no"}, {"base_id": -1}, {"base_id": 0x1FFFFFFF},
-            {"base_id": 0x20000000}, {"encoding": "scaled", "bits": 8, "scale": 0.5},
-            {"encoding": "int"}, {"bits": 1}, {"bits": 65}, {"scale": 0}, {"server_impl": "relay"},
-            {"server_impl": "x"}, {"stop_timeout": -1}, {"bitz": 3}],
+    "zenoh": [({}, True), ({"mode": "client"}, False),
+              ({"mode": "client", "connect": "tcp/1.2.3.4:7447"}, True), ({"mode": "x"}, False),
+              ({"listen": ["nope"]}, False), ({"listen": "tcp/0.0.0.0:0"}, True), ({"config": 1}, False),
+              ({"config_file": "/nonexistent"}, False), ({"multicast_scouting": 1}, False),
+              ({"heartbeat": 0}, False), ({"heartbeat": True}, False), ({"spawn": "yes"}, False),
+              ({"run_id": ""}, False), ({"run_id": "r"}, True), ({"mdoe": 1}, False),
+              ({"connect_timeout": 5}, True)],
+    "can": [({}, True), ({"interface": "virtual"}, True), ({"interface": "socketcan"}, False),
+            ({"interface": "socketcan", "channel": "vcan0"}, True), ({"interface": "x"}, False),
+            ({"segments": "shared"}, True), ({"segments": "y"}, False),
+            ({"server": "ws://127.0.0.1:1"}, True), ({"server": "host"}, False), ({"fd": 1}, False),
+            ({"brs": False}, True), ({"extended_ids": "no"}, False), ({"base_id": -1}, False),
+            ({"base_id": 0x1FFFFFFF}, True), ({"base_id": 0x20000000}, False),
+            ({"encoding": "scaled", "bits": 8, "scale": 0.5}, True), ({"encoding": "int"}, False),
+            ({"bits": 1}, False), ({"bits": 65}, False), ({"scale": 0}, False),
+            ({"server_impl": "relay"}, True), ({"server_impl": "x"}, False),
+            ({"stop_timeout": -1}, False), ({"bitz": 3}, False)],
 }
 
 
-@pytest.mark.parametrize("kind,table", [(k, t) for k, ts in CARRIER_TABLES.items() for t in ts])
-def test_carrier_tables_are_schema_models(kind, table):
-    """[network.zenoh] / [network.can] are checked by the schema; while the carriers'
-    hand-written check still exists, both accept and reject the same tables."""
+@pytest.mark.parametrize("kind,table,accepted",
+                         [(k, t, ok) for k, ts in CARRIER_TABLES.items() for t, ok in ts])
+def test_carrier_tables_are_schema_models(kind, table, accepted):
+    """[network.zenoh] / [network.can] are checked by the schema, before anything opens."""
     from pydantic import ValidationError
     try:
         sc.NetworkSpec.model_validate({kind: table})
         schema_ok = True
     except ValidationError:
         schema_ok = False
-    try:
-        from cosim.remote import check_options
-    except ImportError:
-        return
-    from cosim.errors import BadInput
-    net = SimpleNamespace(timeout=10.0, zenoh=table if kind == "zenoh" else {},
-                          can=table if kind == "can" else {})
-    try:
-        check_options(net)
-        hand_ok = True
-    except BadInput:
-        hand_ok = False
-    assert schema_ok == hand_ok, table
+    assert schema_ok == accepted, table
