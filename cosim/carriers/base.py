@@ -38,6 +38,16 @@ class PeerInfo:
     slot_labels: list[str] = field(default_factory=list)   # "port<-source" per slot (docs)
 
 
+def release(handle, method: str = "close") -> None:
+    """Close a bus or session at the end of a run: a failure to close must not fail a run
+    that is ending anyway (and an open Zenoh session would keep the process alive)."""
+    if handle is not None:
+        try:
+            getattr(handle, method)()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 def key_chunk(name: str) -> str:
     """A name as one safe key/identifier chunk: [A-Za-z0-9_-.]; others replaced, + hash."""
     clean = re.sub(r"[^A-Za-z0-9_.\-]", "_", name)

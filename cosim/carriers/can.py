@@ -43,7 +43,7 @@ from .. import dbc as D
 from ..errors import BadInput, did_you_mean
 from ..protocol import MASTER_ID, Counters, Kind, Message
 from ..runtime import Delivery
-from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk
+from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, release
 
 MAX_RESENDS = 3
 FLAG_MASK = 0x01           # commit flags: slot-flag frames were sent
@@ -713,10 +713,7 @@ class CanMaster(MasterCarrier):
         buses = list(self._rx.buses)
         self._rx.buses.clear()
         for b in buses:
-            try:
-                b.shutdown()
-            except Exception:  # noqa: BLE001
-                pass
+            release(b, "shutdown")
         if self._server is not None:
             self._server.stop()
             self._server = None
@@ -898,11 +895,7 @@ class CanController(ControllerCarrier):
 
     def close(self) -> None:
         b, self.bus = self.bus, None
-        if b is not None:
-            try:
-                b.shutdown()
-            except Exception:  # noqa: BLE001
-                pass
+        release(b, "shutdown")
 
 
 def controller_from_args(args) -> CanController:

@@ -41,7 +41,7 @@ from ..errors import BadInput
 from ..protocol import (HEADER, HEADER_SIZE, MAGIC, MASTER_ID, VERSION, Counters, Kind,
                         Malformed, Message, TickCodec, pack_json, pack_output, pack_ticks,
                         section_of, unpack)
-from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk
+from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, release
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free on `host` right now (bind to port 0, read it, release it)."""
@@ -340,7 +340,7 @@ class ZenohMaster(MasterCarrier):
 
     def close(self) -> None:
         s, self.session = self.session, None
-        _close_session(s)
+        release(s)
 
 
 # ----------------------------------------------------------------------------------------
@@ -468,17 +468,7 @@ class ZenohController(ControllerCarrier):
 
     def close(self) -> None:
         s, self.session = self.session, None
-        _close_session(s)
-
-
-def _close_session(session) -> None:
-    """Close a Zenoh session (an open one keeps the process alive after main returns);
-    closing must not fail a run that is ending anyway."""
-    if session is not None:
-        try:
-            session.close()
-        except Exception:  # noqa: BLE001
-            pass
+        release(s)
 
 
 def controller_from_args(args) -> ZenohController:
