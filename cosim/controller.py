@@ -34,7 +34,10 @@ channel and in-flight terms, its conserved quantity, how its verdict reads the s
 extra metric sections — it says through the class methods `energy`, `invariant`,
 `verdict_rule` and `metrics`, which get the recorded run (`cosim.evidence.AgentsRun`)
 after the run; the defaults give every law the generic evidence (Σ V_i, scattering
-channels, momentum). See `cosim.evidence` for an example.
+channels, momentum). See `cosim.evidence` for an example. A class that sets
+`plain_run_evidence = True` is also asked `energy` and `metrics` after a plain
+[[controller]] run: the run is then an `AgentsRun` of one agent (the controller and its
+`plant`, no edges).
 """
 
 from __future__ import annotations
@@ -140,6 +143,9 @@ class Controller:
                                                     # not the plants' (e.g. r = q̇ + λ q)
     storage_output: ClassVar[str | None] = None     # an output carrying the controller's own
                                                     # stored energy (a dynamic coupling's)
+    plain_run_evidence: ClassVar[bool] = False      # True: `energy` and `metrics` also answer
+                                                    # for a plain [[controller]] run (no
+                                                    # [agents]): one agent, its own plant
 
     @classmethod
     def energy(cls, run) -> Ledger | None:

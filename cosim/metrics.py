@@ -324,6 +324,33 @@ def _law(info: AgentsInfo) -> type[Controller]:
     return info.law if info.law is not None else Controller
 
 
+def _lyapunov(law, run: AgentsRun, energy_tol: float, out: dict, ledger_out: dict | None,
+              prefix: str = "") -> np.ndarray | None:
+    """The law's ledger: out["lyapunov"] (monotonicity from `from_time` on) and its columns
+    into `ledger_out` (names prefixed with `prefix`); returns L over the rows, or None."""
+    t = run.t
+    ledger = law.energy(run)
+    if ledger is None:
+        return None
+    series = ledger.total
+    start = int(np.searchsorted(t, ledger.from_time - 1e-12)) if ledger.from_time > 0 else 0
+    rec = _monotone(series, energy_tol, start)
+    rec["from_time"] = _f(t[start])
+    rec["function"] = ledger.function
+    allow = ledger.zoh
+    if allow is not None and series.size > 1:
+        excess = np.diff(series)[start:] - allow[:-1][start:]
+        ref = _scale(series[start:])
+        rec["max_excess_over_zoh"] = _f(excess.max() if excess.size else 0.0)
+        rec["monotone_zoh"] = bool((excess.max() if excess.size else 0.0) <= 1e-12 * ref)
+    out["lyapunov"] = rec
+    if ledger_out is not None:
+        ledger_out.update({"time": t, prefix + "L": series,
+                           **{prefix + k: np.broadcast_to(np.asarray(v, dtype=float), t.shape)
+                              for k, v in ledger.terms.items()}})
+    return series
+
+
 def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
                     reached: float | None = None, ledger_out: dict | None = None) -> dict:
     """All metrics of a run as a JSON-ready dict (see the module docstring). `status` and
@@ -344,26 +371,7 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     S = run.storage()
     if S is not None:
         out["storage"] = _summary(S)
-    ledger = law.energy(run)
-    lyap_series = None
-    if ledger is not None:
-        series = ledger.total
-        start = int(np.searchsorted(t, ledger.from_time - 1e-12)) if ledger.from_time > 0 else 0
-        rec = _monotone(series, energy_tol, start)
-        rec["from_time"] = _f(t[start])
-        rec["function"] = ledger.function
-        allow = ledger.zoh
-        if allow is not None and series.size > 1:
-            excess = np.diff(series)[start:] - allow[:-1][start:]
-            ref = _scale(series[start:])
-            rec["max_excess_over_zoh"] = _f(excess.max() if excess.size else 0.0)
-            rec["monotone_zoh"] = bool((excess.max() if excess.size else 0.0) <= 1e-12 * ref)
-        out["lyapunov"] = rec
-        lyap_series = series
-        if ledger_out is not None:
-            ledger_out.update({"time": t, "L": series,
-                               **{k: np.broadcast_to(np.asarray(v, dtype=float), t.shape)
-                                  for k, v in ledger.terms.items()}})
+    lyap_series = _lyapunov(law, run, energy_tol, out, ledger_out)
     ch = run.channel_energies()
     if ch:
         out["channels"] = {k: {"min": _f(v.min()), "final": _f(v[-1])} for k, v in ch.items()}
@@ -401,3 +409,53 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     if notes:
         out["notes"] = notes
     return out
+
+
+# -- plain [[controller]] runs -----------------------------------------------------------
+
+def controller_infos(plan) -> list[AgentsInfo]:
+    """One single-agent AgentsInfo per controller of a plan without [agents] whose plug-in
+    class sets `plain_run_evidence` (the controller and its `plant`, no edges)."""
+    if plan.agents is not None:
+        return []
+    sc = plan.scenario
+    pl = {p.name: p for p in plan.plants}
+    infos = []
+    for c in plan.controllers:
+        if not getattr(c.cls, "plain_run_evidence", False):
+            continue
+        p = pl.get(c.plant) if c.plant else None
+        defaults = fmu_plant_facts(p.fmu_path, p.md)[0] if p is not None else {}
+        infos.append(AgentsInfo(
+            n=1, edges=[], step=plan.clock.time(c.period), output=[], input=[],
+            plants=[c.plant or c.name], controllers=[c.name], plugin=c.plugin,
+            plant_params=[dict(p.parameters)] if p is not None else [],
+            plant_start=[dict(p.start)] if p is not None else [],
+            controller_params=[dict(c.params)], initial_history=sc.network.initial_history,
+            options=dict(getattr(sc, "metrics", {}) or {}), stop_time=plan.clock.time(plan.stop),
+            plant_defaults=defaults, law=c.cls))
+    return infos
+
+
+def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None) -> dict:
+    """Metrics of a plain [[controller]] run: each opted-in law's `energy` (the "lyapunov"
+    section and energy.parquet) and `metrics`. One such controller: its sections at the top
+    level, as for [agents]; several: under "controllers" → name, ledger columns "<name>.L"."""
+    if not infos:
+        return {}
+    cols = as_columns(table)
+    if "time" not in cols or cols["time"].size == 0:
+        return {"error": "no rows recorded"}
+    per = {}
+    for info in infos:
+        notes: list[str] = []
+        run = AgentsRun(cols, info, notes)
+        out: dict[str, Any] = {}
+        energy_tol = float(info.options.get("energy_tol", 1e-6))
+        prefix = "" if len(infos) == 1 else info.controllers[0] + "."
+        _lyapunov(info.law, run, energy_tol, out, ledger_out, prefix)
+        out.update(info.law.metrics(run))
+        if notes:
+            out["notes"] = notes
+        per[info.controllers[0]] = out
+    return next(iter(per.values())) if len(per) == 1 else {"controllers": per}

@@ -278,7 +278,7 @@ def _write_ledger(path: Path, columns: dict) -> None:
 
 def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
     try:
-        from .metrics import compute_metrics, info_from_plan
+        from .metrics import compute_metrics, controller_infos, info_from_plan, plain_metrics
     except ImportError:
         return {}
     try:
@@ -286,7 +286,11 @@ def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
         # long runs are decimated for the metrics: memory stays bounded by METRIC_ROWS
         table = load_results(out_dir, None, METRIC_ROWS)
         ledger: dict = {}
-        metrics = compute_metrics(table, info_from_plan(plan), run["status"], run["time_reached"], ledger)
+        info = info_from_plan(plan)
+        if info is None:      # a plain [[controller]] run: the laws that opt in answer
+            metrics = plain_metrics(table, controller_infos(plan), ledger)
+        else:
+            metrics = compute_metrics(table, info, run["status"], run["time_reached"], ledger)
         if ledger:
             _write_ledger(out_dir / LEDGER_FILE, ledger)
         return metrics
