@@ -144,7 +144,7 @@ class MuscleReaching(Controller):
             raise ValueError(f"L1 = {p['L1']!r}, L2 = {p['L2']!r}: link lengths must be > 0")
         r = float(np.hypot(*xd))
         c2, s2 = target_posture(L1, L2, xd)
-        if abs(c2) > 1.0:
+        if abs(c2) > 1.0 + 1e-9:      # (round-off on the boundary itself: singular, below)
             raise ValueError(
                 f"x_d = [{xd[0]:g}, {xd[1]:g}] is out of the arm's reach: its distance from the shoulder "
                 f"is {r:.4g} m, the arm reaches {abs(L1 - L2):.4g} m to {L1 + L2:.4g} m (|L1 − L2| to L1 + L2); "
