@@ -17,7 +17,7 @@ What is checked, and why the tolerances are what they are:
 * RC-13 (gravity, (21)–(22)): both k_e converge to < 2 mm; Θ̂ bounded, not at the true masses,
   different for the two k_e; for k_e = 0 the halving above gives Θ̂ → 2Θ exactly;
 * the metrics in run.json agree with an independent evaluation from results.parquet;
-* the controller runs unchanged as a process over Zenoh, with bit-identical results;
+* the controller runs unchanged as a process over Zenoh and CAN, with bit-identical results;
 * bad input: a target out of reach or at a singular posture is one line and exit code 2.
 """
 
@@ -245,14 +245,16 @@ def test_rc13_both_converge_with_bounded_estimates_that_are_not_the_masses(run):
 
 # ------------------------------------------------------------------ as a process; bad input
 
-def test_runs_unchanged_as_a_process_over_zenoh(tmp_path):
+@pytest.mark.parametrize("carrier", ["zenoh", "can"])
+def test_runs_unchanged_as_a_process(tmp_path, carrier):
+    """The gravity variant (it carries the state Θ̂) in its own process: the same bytes."""
     from cosim.run import run_scenario
     short = ["simulation.stop_time=0.5"]
-    a = run_scenario(SCEN / "reaching_ke20.toml", tmp_path / "z", short, carrier="zenoh")
-    b = run_scenario(SCEN / "reaching_ke20.toml", tmp_path / "i", short)
+    a = run_scenario(SCEN / "gravity_ke20.toml", tmp_path / "p", short, carrier=carrier)
+    b = run_scenario(SCEN / "gravity_ke20.toml", tmp_path / "i", short)
     assert a.status == b.status == "complete"
-    assert a.run["controllers"]["brain"]["ran"] == "process"
-    assert pq.read_table(tmp_path / "z" / "results.parquet").equals(pq.read_table(tmp_path / "i" / "results.parquet"))
+    assert a.run["controllers"]["brain"] == {"plugin": "muscle_reaching", "ran": "process", "over": carrier}
+    assert pq.read_table(tmp_path / "p" / "results.parquet").equals(pq.read_table(tmp_path / "i" / "results.parquet"))
 
 
 @pytest.mark.parametrize("x_d, needle", [
