@@ -8,10 +8,12 @@ nonlinear_sync     controllers.nonlinear_sync:NonlinearSync   u_i = Σ w_ji χ(y
 kuramoto           controllers.kuramoto:Kuramoto              u_i = (K/N) Σ w_ji sin(θ_j − θ_i)
 delayed_tracking   controllers.delayed_tracking:DelayedTracking  r-form tracking with delays (60)–(63)
 spring_damper      controllers.spring_damper:SpringDamper     naive delayed virtual spring-damper
+muscle_reaching    controllers.muscle_reaching:MuscleReaching  Tahara & Luo muscle-input reaching (9), (21)–(22)
 =================  =========================================  ===========================
 
 Every law reads its own plant's output on port ``y`` and the neighbours' (delayed) outputs
-on the multi-port ``nbr``, and writes ``u``. The laws that admit a scattering channel
+on the multi-port ``nbr``, and writes ``u`` (``muscle_reaching`` is a single-arm law: it
+reads its arm's [θ, θ̇] on ``y`` and writes the six muscle inputs ``u``). The laws that admit a scattering channel
 (output_sync, nonlinear_sync, kuramoto) implement ``reconstruct`` — the local algebraic
 solve of docs/theory.md §4.1 — which `cosim.scattering.ScatteringTransform` calls.
 
@@ -21,8 +23,9 @@ Python plant models, for testing a coupling law without building FMUs.
 
 from .delayed_tracking import DelayedTracking
 from .kuramoto import Kuramoto
+from .muscle_reaching import MuscleReaching
 from .nonlinear_sync import NonlinearSync
 from .output_sync import OutputSync
 from .spring_damper import SpringDamper
 
-__all__ = ["OutputSync", "NonlinearSync", "Kuramoto", "DelayedTracking", "SpringDamper"]
+__all__ = ["OutputSync", "NonlinearSync", "Kuramoto", "DelayedTracking", "SpringDamper", "MuscleReaching"]
