@@ -274,3 +274,65 @@ def test_every_shipped_tahara_scenario_is_valid(capsys):
     for path in sorted(SCEN.glob("*.toml")):
         assert main(["check", str(path)]) == 0, capsys.readouterr().err
     assert json.loads(json.dumps(MuscleReaching.parameters))["x_d"] == list(X_D)
+
+
+# ------------------------------------------------------------------ the generic plain-run hook
+
+TWO_ARMS = """
+[simulation]
+stop_time = 0.2
+step = 0.001
+{plants}
+[[controller]]
+name = "plain"
+plugin = "output_sync"
+plant = "p"
+sense = {{ y = "q" }}
+actuate = {{ u = "tau" }}
+[[connection]]
+from = "p.q"
+to = "plain.nbr"
+[[plant]]
+name = "p"
+fmu = "point_mass"
+"""
+
+ARM = """
+[[plant]]
+name = "arm{i}"
+fmu = "muscle_arm"
+[[controller]]
+name = "brain{i}"
+plugin = "muscle_reaching"
+plant = "arm{i}"
+parameters = {{ x_d = [{x}, 0.3] }}
+[[connection]]
+from = ["arm{i}.q1", "arm{i}.q2", "arm{i}.dq1", "arm{i}.dq2"]
+to = "brain{i}.y"
+[[connection]]
+from = "brain{i}.u"
+to = ["arm{i}.u[1]", "arm{i}.u[2]", "arm{i}.u[3]", "arm{i}.u[4]", "arm{i}.u[5]", "arm{i}.u[6]"]
+"""
+
+
+@pytest.mark.parametrize("arms", [0, 1, 2])
+def test_plain_runs_ask_only_the_laws_that_opt_in(tmp_path, arms):
+    """plain_run_evidence: a law without it (output_sync) adds nothing to a plain run; one
+    opted-in law's sections are top level, several are under metrics.controllers.<name>."""
+    from cosim.run import run_scenario
+    from scenario_tools import write
+    plants = "".join(ARM.format(i=i, x=(-0.2, -0.3)[i - 1]) for i in range(1, arms + 1))
+    res = run_scenario(write(tmp_path, TWO_ARMS.format(plants=plants)), tmp_path / "out")
+    assert res.status == "complete", res.run.get("error")
+    m = res.run["metrics"]
+    if arms == 0:
+        assert m == {} and not (tmp_path / "out" / "energy.parquet").exists()
+    elif arms == 1:
+        assert {"lyapunov", "reach", "path", "speed", "energy", "verdict"} <= set(m)
+        assert m["reach"]["x_d"] == [-0.2, 0.3]
+        assert pq.read_table(tmp_path / "out" / "energy.parquet").column_names == ["time", "L", "kinetic", "spring"]
+    else:
+        assert set(m) == {"controllers"} and set(m["controllers"]) == {"brain1", "brain2"}
+        assert m["controllers"]["brain2"]["reach"]["x_d"] == [-0.3, 0.3]
+        cols = pq.read_table(tmp_path / "out" / "energy.parquet").column_names
+        assert {"time", "brain1.L", "brain2.L", "brain2.spring"} <= set(cols)
