@@ -28,6 +28,10 @@ channels        V_ch per scattering channel (= Ech at both ends), its minimum
 verdict         synchronized | anti-synchronized | converged to rest | bounded | diverged,
                 or undetermined when the run did not show its whole window
 
+A plain [[controller]] run (no [agents]) has none of these sections: `plain_metrics` asks
+only the controller classes that set `plain_run_evidence` for their `energy` ("lyapunov",
+energy.parquet) and `metrics`, each over a one-agent `AgentsRun` (`controller_infos`).
+
 The verdict section of a scenario (`[verdict]`) sets: signal (plant output or controller
 output name, or a list), after (s; default ¾ of stop_time), tol, expect, and optionally
 diverge_factor (default 10), energy_tol (per-step increase allowed relative to max |L|,
