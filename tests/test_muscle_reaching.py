@@ -80,7 +80,7 @@ def test_internal_force_is_in_the_null_space_of_W():
     c = law(k_e=[20.0, 5.0, 1.0, 30.0, 7.0, 0.5])
     W = np.asarray(W_DEFAULT)
     assert np.abs(W @ c.internal).max() < 1e-12 * 30.0 * np.abs(W).max()
-    # the placeholder W: 1₆ is in its null space, so (I₆ − W⁺W) 20·1₆ = 20·1₆ (MODELS P6)
+    # the placeholder W: 1₆ is in its null space, so (I₆ − W⁺W) 20·1₆ = 20·1₆ (docs/human_motion.md)
     assert np.allclose(law(k_e=20.0).internal, 20.0, rtol=0, atol=1e-12)
 
 
@@ -171,7 +171,7 @@ def test_rc12_energy_is_non_increasing_while_unsaturated(run):
 
 def test_rc12_ke0_saturates_every_step_and_the_halved_spring_decreases(run):
     """k_e = 0: W⁺τ has opposite signs in each antagonist pair, so one of each pair is clipped
-    at every step (MODELS §3.9), and W clip(W⁺τ, 0) = τ/2: the closed loop is that of K_p/2,
+    at every step, and W clip(W⁺τ, 0) = τ/2: the closed loop is that of K_p/2,
     whose energy ½θ̇ᵀHθ̇ + ¼ΔxᵀK_pΔx is non-increasing — while E (16) is not."""
     _, m, out = run("reaching_ke0")
     assert m["saturation"]["fraction_any"] == 1.0 and m["energy"]["unsaturated_steps"] == 0
