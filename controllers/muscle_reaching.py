@@ -291,9 +291,9 @@ class MuscleReaching(Controller):
                  "window": [by, stop], "settling_time": settle,
                  "settling_band": band}
         complete = float(t[-1]) >= stop - 0.5 * run.dt
-        if not complete:
-            reach.update(verdict="undetermined", reason=f"the record ends at t = {float(t[-1]):g} s, "
-                         f"before stop_time = {stop:g} s")
+        if run.status != "complete" or not complete:
+            reach.update(verdict="undetermined", reason=f"the run {run.status}; the record ends at "
+                         f"t = {float(t[-1]):g} s of stop_time = {stop:g} s")
             reach["pass"] = False
         elif not win.any() or by > stop:
             reach.update(verdict="undetermined", reason=f"reach_by = {by:g} s leaves no sample in the run")

@@ -266,10 +266,12 @@ def json_float(x) -> float | None:
 class AgentsRun:
     """The recorded run of the agents, as a law's metric hooks see it."""
 
-    def __init__(self, cols: Mapping[str, np.ndarray], info: AgentsInfo, notes: list[str] | None = None):
+    def __init__(self, cols: Mapping[str, np.ndarray], info: AgentsInfo, notes: list[str] | None = None,
+                 status: str = "complete"):
         self.cols = cols
         self.info = info
         self.notes: list[str] = [] if notes is None else notes    # said in run.json "notes"
+        self.status = status        # complete | failed | interrupted: a verdict needs "complete"
         t = cols["time"]
         self.t = t
         self.dt = float(t[1] - t[0]) if t.size > 1 else info.step

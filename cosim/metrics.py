@@ -366,7 +366,7 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     if "time" not in cols or cols["time"].size == 0:
         return {"error": "no rows recorded"}
     notes: list[str] = []
-    run = AgentsRun(cols, info, notes)
+    run = AgentsRun(cols, info, notes, status)
     law = _law(info)
     t, dt = run.t, run.dt
     out: dict[str, Any] = {}
@@ -441,7 +441,8 @@ def controller_infos(plan) -> list[AgentsInfo]:
     return infos
 
 
-def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None) -> dict:
+def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None,
+                  status: str = "complete") -> dict:
     """Metrics of a plain [[controller]] run: each opted-in law's `energy` (the "lyapunov"
     section and energy.parquet) and `metrics`. One such controller: its sections at the top
     level, as for [agents]; several: under "controllers" → name, ledger columns "<name>.L"."""
@@ -453,7 +454,7 @@ def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None
     per = {}
     for info in infos:
         notes: list[str] = []
-        run = AgentsRun(cols, info, notes)
+        run = AgentsRun(cols, info, notes, status)
         out: dict[str, Any] = {}
         energy_tol = float(info.options.get("energy_tol", 1e-6))
         prefix = "" if len(infos) == 1 else info.controllers[0] + "."

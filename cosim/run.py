@@ -288,7 +288,7 @@ def _metrics(plan: Plan, out_dir: Path, run: dict) -> dict:
         ledger: dict = {}
         info = info_from_plan(plan)
         if info is None:      # a plain [[controller]] run: the laws that opt in answer
-            metrics = plain_metrics(table, controller_infos(plan), ledger)
+            metrics = plain_metrics(table, controller_infos(plan), ledger, run["status"])
         else:
             metrics = compute_metrics(table, info, run["status"], run["time_reached"], ledger)
         if ledger:

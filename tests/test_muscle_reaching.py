@@ -336,3 +336,17 @@ def test_plain_runs_ask_only_the_laws_that_opt_in(tmp_path, arms):
         assert m["controllers"]["brain2"]["reach"]["x_d"] == [-0.3, 0.3]
         cols = pq.read_table(tmp_path / "out" / "energy.parquet").column_names
         assert {"time", "brain1.L", "brain2.L", "brain2.spring"} <= set(cols)
+
+
+def test_a_run_that_did_not_complete_has_no_reach_verdict(run):
+    """The same record judged as an interrupted run: undetermined, never 'reached'."""
+    from cosim.metrics import controller_infos, plain_metrics
+    from cosim.resolve import resolve
+    from cosim.scenario import load_scenario
+    cols, m, _ = run("reaching_ke20")
+    assert m["verdict"] == "reached"
+    sc, raw = load_scenario(SCEN / "reaching_ke20.toml")
+    infos = controller_infos(resolve(sc, SCEN / "reaching_ke20.toml", raw))
+    again = plain_metrics(cols, infos, status="interrupted")
+    assert again["reach"]["verdict"] == "undetermined" and again["verdict_pass"] is False
+    assert "the run interrupted" in again["reach"]["reason"]
