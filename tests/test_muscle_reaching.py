@@ -350,3 +350,14 @@ def test_a_run_that_did_not_complete_has_no_reach_verdict(run):
     again = plain_metrics(cols, infos, status="interrupted")
     assert again["reach"]["verdict"] == "undetermined" and again["verdict_pass"] is False
     assert "the run interrupted" in again["reach"]["reason"]
+
+
+def test_sensory_delay_degrades_the_reach_and_a_long_one_breaks_it(run):
+    """Across the network: 30 ms of sensory delay still reaches, with a more curved path
+    than without delay; 0.4 s does not reach (docs/human_motion.md, delay sweep)."""
+    _, undelayed, _ = run("reaching_ke20")
+    _, m, _ = run("reaching_ke20_delayed")
+    assert m["verdict"] == "reached" and m["speed"]["peaks_above_10pct"] == 1
+    assert undelayed["path"]["ratio"] < m["path"]["ratio"] < 1.15
+    _, far, _ = run("reaching_ke20_delayed", "connection.0.delay=0.4")
+    assert far["verdict"] == "not reached" and far["path"]["ratio"] > 2.0
