@@ -143,7 +143,10 @@ class MuscleReaching(Controller):
         if not (L1 > 0 and L2 > 0):
             raise ValueError(f"L1 = {p['L1']!r}, L2 = {p['L2']!r}: link lengths must be > 0")
         r = float(np.hypot(*xd))
-        c2, s2 = target_posture(L1, L2, xd)
+        if r > 2.0 * (L1 + L2):       # far outside: no posture to compute (and no overflow)
+            c2, s2 = math.inf, 0.0
+        else:
+            c2, s2 = target_posture(L1, L2, xd)
         if abs(c2) > 1.0 + 1e-9:      # (round-off on the boundary itself: singular, below)
             raise ValueError(
                 f"x_d = [{xd[0]:g}, {xd[1]:g}] is out of the arm's reach: its distance from the shoulder "
