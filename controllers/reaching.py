@@ -76,6 +76,14 @@ def check_inputs(n, L, T, m_o, k_o) -> tuple[int, float, float, float, float]:
 
 # -- closed forms in extended precision ---------------------------------------------------
 
+def _horner(poly, s):
+    """Σ_j poly[j] s^j (mpmath)."""
+    v = mpmath.mpf(0)
+    for c in reversed(poly):
+        v = v * s + c
+    return v
+
+
 class _Quasi:
     """f(s) = poly(s) + Σᵢ [aᵢ sin pᵢs + bᵢ cos pᵢs + cᵢ s sin pᵢs + dᵢ s cos pᵢs], mpmath."""
 
@@ -103,7 +111,7 @@ class _Quasi:
                       lin(self.c, other.c), lin(self.d, other.d))
 
     def __call__(self, s):
-        v = mpmath.polyval(self.poly[::-1], s)
+        v = _horner(self.poly, s)
         for pi, a, b, c, d in zip(self.p, self.a, self.b, self.c, self.d):
             sn, cs = mpmath.sin(pi * s), mpmath.cos(pi * s)
             v += a * sn + b * cs + s * (c * sn + d * cs)
@@ -127,7 +135,7 @@ def _object_poly(n, L, T):
         v[2 * j] = mpmath.binomial(m, j) * mpmath.mpf(1) / 4 ** (m - j) * (-1 / T**2) ** j
     x = [mpmath.mpf(0)] + [c / (k + 1) for k, c in enumerate(v)]
     h = T / 2
-    scale = (L / 2) / mpmath.polyval(x[::-1], h)          # x_o(T) = L
+    scale = (L / 2) / _horner(x, h)          # x_o(T) = L
     return [c * scale for c in x]
 
 
@@ -201,9 +209,8 @@ def _to_chebyshev(poly, h) -> list:
     """Chebyshev coefficients in σ = s/h of an mpmath power series in s: exact interpolation
     at deg+1 Chebyshev points, in extended precision."""
     N = len(poly)
-    rev = poly[::-1]
     nodes, cosm = _chebyshev_nodes(N, mpmath.mp.dps)
-    vals = [mpmath.polyval(rev, h * x) for x in nodes]
+    vals = [_horner(poly, h * x) for x in nodes]
     c = [mpmath.fsum(v * w for v, w in zip(vals, row)) * 2 / N for row in cosm]
     c[0] /= 2
     return c
