@@ -8,12 +8,17 @@ nonlinear_sync     controllers.nonlinear_sync:NonlinearSync   u_i = Σ w_ji χ(y
 kuramoto           controllers.kuramoto:Kuramoto              u_i = (K/N) Σ w_ji sin(θ_j − θ_i)
 delayed_tracking   controllers.delayed_tracking:DelayedTracking  r-form tracking with delays (60)–(63)
 spring_damper      controllers.spring_damper:SpringDamper     naive delayed virtual spring-damper
+chain_reaching     controllers.chain_reaching:ChainReaching   hand drive of flexible_chain along a planned
+                                                              reaching movement (docs/human_motion.md)
 =================  =========================================  ===========================
 
 Every law reads its own plant's output on port ``y`` and the neighbours' (delayed) outputs
 on the multi-port ``nbr``, and writes ``u``. The laws that admit a scattering channel
 (output_sync, nonlinear_sync, kuramoto) implement ``reconstruct`` — the local algebraic
 solve of docs/theory.md §4.1 — which `cosim.scattering.ScatteringTransform` calls.
+
+`controllers.reaching` holds the flexible-object reaching planners (minimum hand jerk,
+minimum-order polynomial) that `chain_reaching` plays back.
 
 `controllers.reference` is a small monolithic loop with the master's tick semantics and
 Python plant models, for testing a coupling law without building FMUs.
