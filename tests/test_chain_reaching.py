@@ -212,3 +212,19 @@ def test_runs_unchanged_as_a_process(tmp_path, carrier):
     assert res.run["host_stats"]["hand"]["carrier"] == carrier
     a, b = pq.read_table(ref.results), pq.read_table(res.results)
     assert a.num_rows == 1001 and a.equals(b)
+
+
+def test_the_hold_is_second_order_in_the_step(tmp_path):
+    """What "exact" means for a held drive: with midpoint sampling the object tracks the plan
+    with an error ∝ h² (the hold of a smooth signal, ~ a_h'' h²/24 folded through the
+    chain): measured at n = 3 2.63e-6, 6.56e-7 m for h = 10, 5 ms (ratio 4.0); the residual
+    after T falls faster, 1.5e-9 → 7.5e-11 m/s (at 1 ms RK4's own error, 1.8e-11 m/s, is
+    what is left). Even a 10 ms drive meets the RC-16 bound by ~700x."""
+    err, res = {}, {}
+    for h in (0.01, 0.005):
+        out = tmp_path / f"h{h}"
+        assert run_scenario(SVININ / "mhj_n3.toml", out, overrides=[f"simulation.step={h}"]).status == "complete"
+        m, _ = reaching_metrics(out)
+        err[h], res[h] = m["object_tracking_error"], m["residual"]["max_velocity"]
+    assert 3.6 < err[0.01] / err[0.005] < 4.4
+    assert res[0.005] < res[0.01] / 4 and res[0.01] < 1e-6 / 100
