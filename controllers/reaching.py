@@ -33,7 +33,7 @@ chain (33)–(34) solved backwards; x_h = x_0 is then (51)), done exactly on the
 closed form. The result is stored per mass and per derivative order 0 … 3 as a Chebyshev
 series in σ = 2s/T (the polynomial part; its float64 Clenshaw evaluation is stable) plus
 float64 amplitudes of sin pᵢs, cos pᵢs, s sin pᵢs, s cos pᵢs; that evaluation agrees with
-an 80-digit evaluation to ~1e-15 m, 1e-14 m/s (tests/test_reaching_planners.py).
+an 80-digit evaluation to ~1e-14 m/s (tests/test_reaching_planners.py).
 """
 
 from __future__ import annotations

@@ -218,7 +218,7 @@ def test_at_most_n_plus_one_phases(model, n):
 def test_float_evaluation_matches_extended_precision(model, n):
     """Peak hand and object velocities within 1e-4 m/s of the independent 100-digit
     evaluation (RC-15; measured ≤ 1e-14), and the whole profiles pointwise to 1e-10 m/s
-    (hand, object) on 26 points (measured ≤ 3e-15). This is the conditioning warning for
+    (hand, object) on 26 points (measured ≤ 1e-14, the largest at MHJ n = 1). This is the conditioning warning for
     n ≥ 5 handled: the same boundary-value problem solved in double precision in the
     chapter's basis (59) has condition numbers 2.7e17 (n = 5), 7.9e26 (n = 8), 8.6e55
     (n = 15) and misses the velocities by 3e-10, 0.1 and 0.17 m/s."""
@@ -282,7 +282,7 @@ def test_exact_drive_leaves_the_chain_at_rest(model, n):
     """RC-16 with the exact (continuous) drive: the chain (31)–(34), driven by the planned
     x_h(t) and integrated by DOP853 (rtol 1e-12, atol 1e-14), follows plan.masses during the
     movement to 1e-8 m and after T stays at L and at rest: max |x_i − L| < 1e-6 m and
-    max |ẋ_i| < 1e-6 m/s on [T, T + 5] s (measured ~1e-11). The integration error at these
+    max |ẋ_i| < 1e-6 m/s on [T, T + 5] s (measured ≤ 8e-13 m, 5e-12 m/s). The integration error at these
     tolerances is ~1e-11 m; a wrong plan (e.g. another mass or stiffness) fails by ~1e-3."""
     pl = plan(model, n)
     t_eval = np.linspace(0.0, T + 5.0, 751)
