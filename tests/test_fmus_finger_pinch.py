@@ -1,0 +1,236 @@
+"""The finger_pinch FMU (Tahara & Luo, chapter 10, §3): two 2-DOF fingers with three muscles each
+holding an object by rolling contact at hemispherical tips; constraint forces solved in every
+derivative call (acceleration-level constraints with Baumgarte stabilization).
+
+Checks, each with its tolerance argued in the docstring: validation and fmpy simulation of both
+FMI versions; constraint residuals below 1e-8 over 10 s on the CS (RK4) and the ME (CVode) paths;
+energy conservation without input and damping, and the energy balance dE/dt = P (muscle power)
+with inputs; a symmetric squeeze gives equal normal forces and zero rolling forces; CS against
+ME; bad parameters rejected with an FMI error and a message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fmpy import simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from cosim import build
+from fmu_driver import Plant, run_cs
+
+VERSIONS = (2, 3)
+RESIDUALS = ["Q1", "Q2", "R1", "R2"]
+STATES_Q = ["q11", "q12", "q21", "q22", "x", "y", "theta"]
+STATES_W = ["dq11", "dq12", "dq21", "dq22", "dx", "dy", "dtheta"]
+NO_DAMPING = {f"b0[{k}]": 0.0 for k in range(1, 7)}
+
+
+def balanced_squeeze(f_d=0.2, ke=1.0):
+    """Muscle inputs realizing tau_i = -(dQ_i/dq_i)^T f_d at the default start (the pinch term of
+    (60) at Y1 = Y2; the plug-in's kinematics, from its own parameters) plus the internal force
+    (I3 - W_i^+ W_i) ke 1."""
+    from controllers.pinching import Pinching, moment_arms, muscle_inputs, pinch_torques
+    p = Pinching.check_parameters({"f_d": f_d, "k_theta": 0.0})
+    taus, y12, _ = pinch_torques(np.array(p["q0"]), 0.0, p)
+    u = np.concatenate([muscle_inputs(taus[i], moment_arms(i + 1, p), ke * np.ones(3)) for i in range(2)])
+    return {f"u[{k + 1}]": u[k] for k in range(6)}, y12, np.array(p["q0"])
+
+
+SQUEEZE, _, _ = balanced_squeeze()
+
+
+def DRIVE(t):
+    """An unbalanced, time-varying drive around the balanced squeeze: fingers and object turn
+    by ~0.1-0.5 rad and translate, away from singular postures."""
+    u = dict(SQUEEZE)
+    u["u[1]"] += 0.3 * np.sin(3 * t)
+    u["u[3]"] += 0.2 * (1 - np.cos(2 * t))
+    u["u[5]"] += 0.2 * np.sin(5 * t)
+    u["u[6]"] += 0.1
+    return u
+
+
+@pytest.fixture(scope="module")
+def pinch_fmus(fmu_cache):
+    return dict(zip(VERSIONS, build.build_models(["finger_pinch"], fmi_versions=VERSIONS)))
+
+
+def consistent_velocity(path, seed=1):
+    """A random velocity in the null space of the constraint Jacobian A (columns of A measured
+    as the velocity residuals dQ, dR of unit velocities; the residuals are linear in s')."""
+    cols = []
+    for j in range(7):
+        p = Plant(path, "CS", start={STATES_W[j]: 1.0}).initialize()
+        cols.append(p.get("dQ1", "dQ2", "dR1", "dR2"))
+        p.free()
+    A = np.array(cols).T
+    _, _, vt = np.linalg.svd(A)
+    null = vt[4:]                                       # 3 x 7
+    w = np.random.default_rng(seed).normal(size=3) @ null
+    return dict(zip(STATES_W, 2.0 * w / np.abs(w).max()))   # up to 2 rad/s
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_validates_and_simulates(pinch_fmus, version):
+    path = str(pinch_fmus[version])
+    assert validate_fmu(path) == []
+    for interface in ("CoSimulation", "ModelExchange"):
+        res = simulate_fmu(path, fmi_type=interface, stop_time=1.0, output_interval=0.01,
+                           start_values={"u[1]": 0.5, "u[4]": 0.5}, output=["f1", "f2", "Q1", "E"])
+        assert np.all(np.isfinite(res["f1"])) and np.all(np.isfinite(res["E"]))
+
+
+@pytest.mark.parametrize("interface", ("CS", "ME"))
+def test_constraint_residuals_below_1e_8_over_10_s(pinch_fmus, interface):
+    """The drift of (46), (47) with the Baumgarte terms (alpha_b = beta_b = 50 1/s) under an
+    unbalanced drive that turns the fingers by ~1 rad. Measured: CS (RK4 1 ms) ~1e-9 m in the
+    first transient, then ~1e-13; ME (CVode rtol 1e-10) ~1e-10. Bound 1e-8 (the brief's)."""
+    path = str(pinch_fmus[2])
+    start = consistent_velocity(path)
+    out = RESIDUALS + ["dQ1", "dQ2", "dR1", "dR2", "q11", "q21"]
+    kw = dict(start_time=0.0, stop_time=10.0, output_interval=0.01, start_values=start, output=out,
+              input=_input_table(DRIVE, 10.0))
+    if interface == "CS":
+        res = simulate_fmu(path, fmi_type="CoSimulation", **kw)
+    else:
+        res = simulate_fmu(path, fmi_type="ModelExchange", relative_tolerance=1e-10, **kw)
+    drift = max(np.abs(res[c]).max() for c in RESIDUALS)
+    vdrift = max(np.abs(res[c]).max() for c in ("dQ1", "dQ2", "dR1", "dR2"))
+    turn = max(np.ptp(res["q11"]), np.ptp(res["q21"]))
+    print(f"{interface}: max |Q_i|, |R_i| = {drift:.3g} m; max |dQ|, |dR| = {vdrift:.3g} m/s; turn {turn:.3g} rad")
+    assert turn > 0.3
+    assert drift < 1e-8
+    assert vdrift < 1e-6
+
+
+def _input_table(fun, stop, h=0.01):
+    t = np.arange(0.0, stop + h / 2, h)
+    names = list(fun(0.0))
+    rows = [tuple([tk] + [fun(tk)[n] for n in names]) for tk in t]
+    return np.array(rows, dtype=[("time", np.float64)] + [(n, np.float64) for n in names])
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_energy_conserved_without_input_and_damping(pinch_fmus, version):
+    """u = 0, b0 = 0: no muscle force at all, so the kinetic energy (50) of the constrained
+    system is conserved (the multipliers do no work). Start: a random consistent velocity.
+    RK4 at 1 ms over 10 s conserves it to ~1e-9 relative (measured ~1e-10; the Baumgarte terms
+    act only on the O(1e-13) drift). Bound 1e-7 relative."""
+    path = pinch_fmus[version]
+    start = consistent_velocity(str(path), seed=2)
+    t, Y, _ = run_cs(path, 10.0, 0.01, ["E", "q11", "theta"], params=NO_DAMPING, start=start)
+    rel = np.abs(Y[:, 0] - Y[0, 0]).max() / Y[0, 0]
+    print(f"FMI{version}: E(0) = {Y[0, 0]:.4g} J, max |E - E(0)|/E(0) = {rel:.3g}, theta range {np.ptp(Y[:, 2]):.3g}")
+    assert Y[0, 0] > 1e-5 and np.ptp(Y[:, 1]) > 0.1
+    assert rel < 1e-7
+
+
+@pytest.mark.parametrize("model", (0, 1))
+def test_energy_balance_with_inputs(pinch_fmus, model):
+    """dE/dt = P = sum F_k ldot_k (the muscles' power, which includes their viscous loss
+    P_damp >= 0): E(t) - E(0) = int P dt, by the trapezoidal rule on 1 ms samples (error
+    ~ h^2/12 |P''| T ~ 1e-10 J here), relative to the energy moved (~1e-4 J). Also P_damp >= 0,
+    so with an input-free start the loss is visible. Bound 1e-4 relative to int |P|."""
+    path = pinch_fmus[2]
+    t, Y, _ = run_cs(path, 3.0, 0.001, ["E", "P", "P_damp"], params={"muscle_model": model},
+                     inputs=DRIVE)
+    E, P, Pd = Y[:, 0], Y[:, 1], Y[:, 2]
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(t))])
+    moved = np.trapezoid(np.abs(P), t)
+    err = np.abs(E - E[0] - work).max()
+    print(f"model {model}: max |E - E0 - int P| = {err:.3g} J of {moved:.3g} J moved")
+    assert moved > 1e-5
+    assert err < 1e-4 * moved
+    assert Pd.min() >= 0.0 and Pd.max() > 0.0
+
+
+def test_symmetric_squeeze_gives_equal_normal_and_zero_rolling_forces(pinch_fmus):
+    """Muscle inputs that realize the joint torques tau_i = -(dQ_i/dq_i)^T f_d (the pinch term of
+    (60) at Y1 = Y2, computed by the plug-in's kinematics from its own parameters) plus an
+    internal force in the null space of W_i: the default start is mirror-symmetric, so the
+    fingers push with f1 = f2 = f_d (equal and opposite forces on the object), the rolling
+    forces vanish and nothing moves. Tolerance: rounding of the 4x4 solve, 1e-12 N; the state
+    stays at rest to 1e-12 over 2 s (the Hill force at ldot = 0 is exactly abar)."""
+    inputs, y12, q0 = balanced_squeeze()
+    u = np.array(list(inputs.values()))
+    assert abs(y12) < 1e-15 and u.min() > 0
+    t, Y, _ = run_cs(pinch_fmus[2], 2.0, 0.01, ["f1", "f2", "lam1", "lam2", "theta", "x", "y", "q11", "q21"],
+                     start=inputs)
+    print(f"f = {Y[0, :2]}, lambda = {Y[0, 2:4]}")
+    np.testing.assert_allclose(Y[:, 0], 0.2, atol=1e-12)
+    np.testing.assert_allclose(Y[:, 1], 0.2, atol=1e-12)
+    assert np.abs(Y[:, 2:4]).max() < 1e-12
+    assert np.abs(Y[:, 4:6]).max() < 1e-12 and np.ptp(Y[:, 6]) < 1e-12
+    np.testing.assert_allclose(Y[:, 7], q0[0], atol=1e-12)
+    np.testing.assert_allclose(Y[:, 8], q0[2], atol=1e-12)
+    # an asymmetric squeeze (finger 1 only) gives f1 = f2 still (the object's equation along n)
+    # only if the object does not accelerate: here it does, and (54) is checked below
+
+
+def test_static_balance_of_the_object(pinch_fmus):
+    """At any state the object's equation (54) holds: M z'' = sum (dQ_i/dz)^T f_i + (dR_i/dz)^T
+    lambda_i. With the object at rest at theta = 0 this reads m x'' = f2 - f1 (normal forces on
+    the two faces, n = e_x) plus the rolling forces along t; we check m x'' = f2 - f1 and
+    m y'' = lambda1 + lambda2 (dR_i/dy = t_y = 1) at the start, to rounding."""
+    path = pinch_fmus[2]
+    p = Plant(path, "ME", start={"u[1]": 1.0, "u[4]": 0.4, "u[2]": 0.2, "u[6]": 0.7}).initialize()
+    vals = dict(zip(["f1", "f2", "lam1", "lam2", "der(dx)", "der(dy)"],
+                    p.get("f1", "f2", "lam1", "lam2", "der(dx)", "der(dy)")))
+    p.free()
+    m = 0.03
+    assert abs(m * vals["der(dx)"] - (vals["f2"] - vals["f1"])) < 1e-12
+    assert abs(m * vals["der(dy)"] - (vals["lam1"] + vals["lam2"])) < 1e-12
+    assert abs(vals["f1"] - vals["f2"]) > 1e-3          # unbalanced: the object accelerates
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_cs_matches_me_cvode(pinch_fmus, version):
+    """CS (RK4, 1 ms inside 10 ms communication steps) against fmpy ME with CVode (rtol 1e-10)
+    over 3 s of the unbalanced drive (held per 10 ms step in both). RK4's global error at
+    lambda h ~ 0.05 is ~1e-8 of the ~1 rad motion; measured ~1e-9 rad. Bound 1e-6 rad (m) and
+    1e-5 rad/s; a wrong term in A, the quadratic terms or H changes the motion at >= 1e-3."""
+    path = str(pinch_fmus[version])
+    common = dict(start_time=0.0, stop_time=3.0, output_interval=0.01, output=STATES_Q + STATES_W,
+                  input=_input_table(DRIVE, 3.0))
+    cs = simulate_fmu(path, fmi_type="CoSimulation", **common)
+    me = simulate_fmu(path, fmi_type="ModelExchange", relative_tolerance=1e-10, **common)
+    eq = max(np.abs(cs[k] - me[k]).max() for k in STATES_Q)
+    ew = max(np.abs(cs[k] - me[k]).max() for k in STATES_W)
+    turn = max(np.ptp(cs[k]) for k in STATES_Q)
+    print(f"FMI{version}: |CS - ME| {eq:.3g} rad|m, {ew:.3g} rad/s; turn {turn:.3g}")
+    assert turn > 0.3
+    assert eq < 1e-6 and ew < 1e-5
+
+
+BAD_PARAMETERS = [
+    ({"L11": 0.0}, "L11 = 0 must be > 0"),
+    ({"m22": -0.01}, "m22 = -0.01 must be > 0"),
+    ({"r1": 0.0}, "r1 = 0 m (tip radius of finger 1) must be > 0"),
+    ({"d2": -0.01}, "d2 = -0.01 m"),
+    ({"m_obj": 0.0}, "m_obj = 0 kg must be > 0"),
+    ({"I_obj": -1.0}, "I_obj = -1 kg.m2 must be > 0"),
+    ({"muscle_model": 2}, "muscle_model = 2 must be 0"),
+    ({"b0[3]": -1.0}, "b0[3] = -1 N.s/m must be >= 0"),
+    ({"fm0[5]": 0.0}, "fm0[5] = 0 N must be > 0"),
+    ({"alpha_b": -1.0}, "alpha_b = -1 1/s must be >= 0"),
+    ({"W12[2]": 0.0, "W12[3]": 0.0}, "W_1 (W11[1..3], W12[1..3]) has rank < 2"),
+    ({"d1": 0.02}, "finger 1 does not touch the object at the start: Q1 = -0.005"),
+    ({"y": 0.066}, "the rolling constraint of finger 1 is violated at the start"),
+    ({"n02": 0.0}, "set n02 = -0.0063377"),
+]
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("params,text", BAD_PARAMETERS)
+def test_bad_parameters_are_an_fmi_error(pinch_fmus, params, text, version):
+    """exitInitializationMode returns Error (status 3) and logs one line naming the cause."""
+    plant = Plant(pinch_fmus[version], "CS", params)
+    try:
+        with pytest.raises(FMICallException) as info:
+            plant.initialize()
+        assert info.value.status == 3
+        assert any(text in m for m in plant.messages), plant.messages
+    finally:
+        plant.free()
