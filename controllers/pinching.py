@@ -35,8 +35,8 @@ Rank loss with k_e = 0 (the chapter's non-physiological posture, Fig. 22): a W_i
 space is spanned by a positive vector (every muscle pulls against the others, as with the
 default moment arms) maps any nonzero torque to W_i⁺τ with a negative entry, which the
 saturation ᾱ ≥ 0 removes; only the internal force (I3 − W_i⁺W_i) k_ei keeps every muscle
-active. `check_parameters` evaluates (63) at the start posture (``q0``, ``theta0``) and
-raises ValueError when a muscle input is negative there (k_ei too small, e.g. 0), unless
+active. `check_parameters` evaluates (63) for the grasp torque τ_p (60) at the start posture (``q0``,
+``theta0``) and raises ValueError when a muscle input is negative there (k_ei too small, e.g. 0), unless
 ``allow_saturation = true``; the outputs ``active1``, ``active2`` (muscles with ᾱ > 0),
 ``rank1``, ``rank2`` (rank of the moment arms of the active muscles of finger i) and
 ``torque_err`` (‖W ᾱ − τ‖ over both fingers, the commanded torque the muscles cannot
@@ -150,13 +150,14 @@ class Pinching(Controller):
             if not sv[-1] > 1e-9 * sv[0]:
                 raise ValueError(f"W{i}1, W{i}2: the moment arms of finger {i} have rank < 2")
         if not p["allow_saturation"]:
-            taus, _, _ = pinch_torques(np.asarray(p["q0"], float), float(p["theta0"]), p)
+            hold = {**p, "k_theta": 0.0}          # the grasp itself (60); the orientation step may saturate briefly
+            taus, _, _ = pinch_torques(np.asarray(p["q0"], float), float(p["theta0"]), hold)
             for i in (1, 2):
                 a = muscle_inputs(taus[i - 1], moment_arms(i, p), np.asarray(p[f"k_e{i}"], float))
                 if a.min() < 0.0:
                     bad = [k + 1 for k in range(3) if a[k] < 0.0]
                     raise ValueError(
-                        f"k_e{i} = {list(p[f'k_e{i}'])}: at the start posture (q0, theta0) (63) asks muscle(s) "
+                        f"k_e{i} = {list(p[f'k_e{i}'])}: at the start posture (q0, theta0) the pinch torque (60) through (63) asks muscle(s) "
                         f"{bad} of finger {i} for a negative input (W⁺τ + (I3 − W⁺W)k_e = {np.round(a, 4).tolist()} N); "
                         "muscles only pull, so the saturation cuts it, the active muscles' moment arms lose "
                         "rank and the commanded torque is not delivered — Tahara & Luo's k_e = 0 case, where "

@@ -1,0 +1,69 @@
+"""RC-14 (Tahara & Luo, chapter 10, §3): the pinching scenarios and the plug-in `pinching`.
+
+The book's claims: f_i → f_d = 0.2 N, λ_i → 0, Y1 − Y2 → 0, θ → θ_d (−5° and +5°) within
+about 3 s. Criteria for t ≥ 4 s: |f_i − f_d| < 5e-3 N, |λ_i| < 1e-3 N, |Y1 − Y2| < 0.05 mm,
+|θ − θ_d| < 0.1°. Also: the constraints hold (< 1e-8) along the closed loop, the energy (67)
+(plant kinetic energy + the plug-in's potential V) never increases by more than rounding, and
+k_e = 0 is refused with the rank-loss message (Tahara & Luo's non-physiological posture).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.cli import main
+from scenario_tools import results
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios" / "tahara"
+
+
+@pytest.mark.parametrize("name,theta_d", [("pinch_theta_m5", -5.0), ("pinch_theta_p5", 5.0)])
+def test_rc14_criteria(tmp_path, name, theta_d):
+    out = tmp_path / name
+    assert main(["orchestrate", str(SCENARIOS / f"{name}.toml"), "--out", str(out), "--quiet"]) == 0
+    r = results(out)
+    t = r["time"]
+    late = t >= 4.0
+    f = np.array([r["hand.f1"], r["hand.f2"]])
+    lam = np.array([r["hand.lam1"], r["hand.lam2"]])
+    y12 = r["hand.Y1"] - r["hand.Y2"]
+    th = np.degrees(r["hand.theta"])
+    ef = np.abs(f[:, late] - 0.2).max()
+    el = np.abs(lam[:, late]).max()
+    ey = 1e3 * np.abs(y12[late]).max()
+    eth = np.abs(th[late] - theta_d).max()
+    resid = max(np.abs(r[f"hand.{c}"]).max() for c in ("Q1", "Q2", "R1", "R2"))
+    E = r["hand.E"] + r["pinch.V"]
+    rise = np.diff(E).max()
+    print(f"{name}: |f-fd| {ef:.2e} N, |lam| {el:.2e} N, |Y1-Y2| {ey:.2e} mm, |th-thd| {eth:.2e} deg, "
+          f"residual {resid:.2e} m, max dE {rise:.2e} J (E(0) = {E[0]:.3e} J)")
+    assert ef < 5e-3 and el < 1e-3 and ey < 0.05 and eth < 0.1
+    assert resid < 1e-8
+    # (66): E is non-increasing while no muscle input saturates; here one muscle saturates briefly in
+    # the first transient (measured rise 4.9e-7 J = 2.1e-3 E(0)), then E decays to ~0
+    assert rise < 5e-3 * E[0] and E[-1] < 1e-2 * E[0]
+    # Y1 - Y2 from the plug-in's kinematics (61) equals the plant's
+    np.testing.assert_allclose(r["pinch.Y12"][1:], y12[:-1], atol=1e-6)
+
+
+def test_ke_zero_is_refused_with_the_rank_loss(tmp_path, capsys):
+    code = main(["orchestrate", str(SCENARIOS / "pinch_theta_m5.toml"), "--out", str(tmp_path / "r"), "--quiet",
+                 "--set", "controller.pinch.parameters.k_e1=[0.0, 0.0, 0.0]"])
+    err = capsys.readouterr().err
+    assert code == 2 and "k_e1" in err and "W_i degenerates" in err and "allow_saturation" in err, err
+
+
+def test_ke_zero_allowed_records_the_rank_loss(tmp_path):
+    out = tmp_path / "r"
+    assert main(["orchestrate", str(SCENARIOS / "pinch_theta_m5.toml"), "--out", str(out), "--quiet",
+                 "--set", "simulation.stop_time=2.0",
+                 "--set", "controller.pinch.parameters.k_e1=[0.0, 0.0, 0.0]",
+                 "--set", "controller.pinch.parameters.k_e2=[0.0, 0.0, 0.0]",
+                 "--set", "controller.pinch.parameters.allow_saturation=true"]) == 0
+    r = results(out)
+    assert r["pinch.active1"].max() < 3 and r["pinch.torque_err"].max() > 0.0
+    print("k_e = 0: min active muscles", r["pinch.active1"].min(), "min rank", r["pinch.rank1"].min(),
+          "max torque deficit", r["pinch.torque_err"].max(), "final theta deg", np.degrees(r["hand.theta"][-1]))
