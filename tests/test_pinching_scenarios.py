@@ -46,7 +46,7 @@ def test_rc14_criteria(tmp_path, name, theta_d):
     # the first transient (measured rise 4.9e-7 J = 2.1e-3 E(0)), then E decays to ~0
     assert rise < 5e-3 * E[0] and E[-1] < 1e-2 * E[0]
     # Y1 - Y2 from the plug-in's kinematics (61) equals the plant's
-    np.testing.assert_allclose(r["pinch.Y12"][1:], y12[:-1], atol=1e-6)
+    np.testing.assert_allclose(r["pinch.Y12"], y12, atol=1e-12)
 
 
 def test_ke_zero_is_refused_with_the_rank_loss(tmp_path, capsys):
