@@ -23,7 +23,6 @@
 
 #define NMUS 6
 
-static const int VR_U[NMUS] = {VR_u_1, VR_u_2, VR_u_3, VR_u_4, VR_u_5, VR_u_6};
 /* moment arms: [finger][joint][muscle] */
 static const int VR_W[2][2][3] = {{{VR_W11_1, VR_W11_2, VR_W11_3}, {VR_W12_1, VR_W12_2, VR_W12_3}},
                                   {{VR_W21_1, VR_W21_2, VR_W21_3}, {VR_W22_1, VR_W22_2, VR_W22_3}}};
@@ -151,7 +150,7 @@ static void dynamics(const double *r, const double s[7], const double w[7], Dyn 
             const double wj1 = r[VR_W[i][0][k]], wj2 = r[VR_W[i][1][k]];
             double visc;
             D->ldot[m] = wj1 * w1 + wj2 * w2;
-            D->F[m] = muscle_force(r, m, r[VR_U[m]], D->ldot[m], &visc);
+            D->F[m] = muscle_force(r, m, RI(u, m), D->ldot[m], &visc);
             tau[0] += wj1 * D->F[m];
             tau[1] += wj2 * D->F[m];
             D->P += D->F[m] * D->ldot[m];
