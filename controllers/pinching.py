@@ -20,7 +20,7 @@ t = (−sin θ, cos θ), tip centres O_i(q_i), Jacobians J_i = ∂O_i/∂q_i, e_
     τ_θi = s (−1)^i k_θ (∂R_i/∂q_i)ᵀ Δθ                                      (62)
     ᾱ_i  = max(0, W_i⁺ (τ_pi + τ_θi) + (I3 − W_i⁺W_i) k_ei),  W_i⁺ = W_iᵀ(W_iW_iᵀ)⁻¹   (63)
 
-s = −1. Sign note: the printed signs of (60) and (62) (s = +1) are not passive with the
+s = −1 (``book_signs = true``: s = +1, the printed signs, for comparison). Sign note: the printed signs of (60) and (62) (s = +1) are not passive with the
 rolling constraint (47) as printed and multipliers that push (f_i > 0, (54)): in the plant's
 equations the squeeze couple on the object is −f_d (Y1 − Y2) and ∂R_i/∂θ = (−1)^(i−1) d_i,
 so with s = +1 the closed-loop "energy" (67) grows along the motion. With s = −1 the joint
@@ -61,9 +61,6 @@ _PLANT = {
     "W21": [0.005, 0.004, -0.006], "W22": [0.0, 0.004, -0.003],
 }
 
-S_SIGN = -1.0   # s of the module docstring
-
-
 def finger_tip(i: int, q: np.ndarray, p: dict) -> tuple[np.ndarray, np.ndarray]:
     """Tip centre O_i and Jacobian J_i = ∂O_i/∂q_i of finger i (1 or 2; 2 is mirrored)."""
     L1, L2 = float(p[f"L{i}1"]), float(p[f"L{i}2"])
@@ -96,7 +93,7 @@ def pinch_torques(q: np.ndarray, theta: float, p: dict) -> tuple[list[np.ndarray
         sg = 1.0 if i == 1 else -1.0
         dQ = sg * (n @ J)                                           # ∂Q_i/∂q_i
         dR = -(t @ J) + r[i - 1]                                    # ∂R_i/∂q_i
-        sign = S_SIGN * (-1.0) ** i
+        sign = (1.0 if p.get("book_signs") else -1.0) * (-1.0) ** i   # s (-1)^i
         tau_p = -dQ * fd + sign * r[i - 1] * fd / (r[0] + r[1]) * y12 * np.ones(2)   # (60)
         tau_th = sign * kth * dR * dth                              # (62)
         taus.append(tau_p + tau_th)
@@ -129,6 +126,7 @@ class Pinching(Controller):
         **_PLANT,
         "q0": [_A1, np.pi / 4, _A1, np.pi / 4], "theta0": 0.0,
         "allow_saturation": False,
+        "book_signs": False,
     }
 
     @classmethod

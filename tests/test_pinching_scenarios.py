@@ -67,3 +67,34 @@ def test_ke_zero_allowed_records_the_rank_loss(tmp_path):
     assert r["pinch.active1"].max() < 3 and r["pinch.torque_err"].max() > 0.0
     print("k_e = 0: min active muscles", r["pinch.active1"].min(), "min rank", r["pinch.rank1"].min(),
           "max torque deficit", r["pinch.torque_err"].max(), "final theta deg", np.degrees(r["hand.theta"][-1]))
+
+
+def test_controller_as_a_zenoh_process_gives_the_same_bytes(tmp_path):
+    """The plug-in reads no FMU: as its own process over Zenoh (loopback) the run is bit-identical
+    to the in-process one (1 s; the orchestrator starts and stops the process)."""
+    runs = {}
+    for carrier in ("inproc", "zenoh"):
+        out = tmp_path / carrier
+        assert main(["orchestrate", str(SCENARIOS / "pinch_theta_m5.toml"), "--out", str(out), "--quiet",
+                     "--carrier", carrier, "--set", "simulation.stop_time=1.0"]) == 0
+        runs[carrier] = results(out)
+    assert runs["inproc"].keys() == runs["zenoh"].keys()
+    for k in runs["inproc"]:
+        assert np.array_equal(runs["inproc"][k], runs["zenoh"][k]), k
+
+
+def test_printed_signs_turn_the_object_away_and_raise_the_energy(tmp_path):
+    """book_signs = true (s = +1 in (60), (62)): with this plant's (47) and pushing multipliers,
+    the grasp is unstable: E (67) grows instead of decaying and θ leaves θ_d — the reason the
+    plug-in uses s = −1 (docs/human_motion.md). Measured: θ(1 s) ≈ −69° for θ_d = −5°,
+    E(1 s) ≈ 200 E(0)."""
+    out = tmp_path / "book"
+    assert main(["orchestrate", str(SCENARIOS / "pinch_theta_m5.toml"), "--out", str(out), "--quiet",
+                 "--set", "simulation.stop_time=1.0",
+                 "--set", "controller.pinch.parameters.book_signs=true",
+                 "--set", "controller.pinch.parameters.allow_saturation=true"]) == 0
+    r = results(out)
+    E = r["hand.E"] + r["pinch.V"]
+    th = np.degrees(r["hand.theta"])
+    print(f"book signs: theta(1 s) = {th[-1]:.3g} deg, E(1 s)/E(0) = {E[-1] / E[0]:.3g}")
+    assert abs(th[-1] + 5.0) > 5.0 and E.max() > 10.0 * E[0]
