@@ -235,3 +235,99 @@ def test_bad_parameters_are_an_fmi_error(pinch_fmus, params, text, version):
         assert any(text in m for m in plant.messages), plant.messages
     finally:
         plant.free()
+
+
+# ------------------------------------------------------------------ independent mirror
+
+def _mirror_constraints(p, s):
+    """C(s) = (Q1, Q2, R1, R2) and Y, complex-safe (for complex-step differentiation)."""
+    th = s[6]
+    n = np.array([np.cos(th), np.sin(th)])
+    t = np.array([-np.sin(th), np.cos(th)])
+    pos = np.array([s[4], s[5]])
+    O = []
+    for i, sg in ((1, 1.0), (2, -1.0)):
+        a, b = s[2 * (i - 1)], s[2 * (i - 1) + 1]
+        L1, L2 = p[f"L{i}1"], p[f"L{i}2"]
+        O.append(np.array([p[f"bx{i}"] + sg * (L1 * np.cos(a) + L2 * np.cos(a + b)),
+                           p[f"by{i}"] + L1 * np.sin(a) + L2 * np.sin(a + b)]))
+    Y = [(pos - O[0]) @ t, (pos - O[1]) @ t]
+    Q1 = (O[0] - pos) @ n - p["r1"] - p["d1"]
+    Q2 = (pos - O[1]) @ n - p["r2"] - p["d2"]
+    R1 = Y[0] - p["n01"] - p["r1"] * (np.pi + th - s[0] - s[1])
+    R2 = Y[1] - p["n02"] - p["r2"] * (np.pi - th - s[2] - s[3])
+    return np.array([Q1, Q2, R1, R2])
+
+
+def _mirror(p, s, w, u):
+    """s'' and mu from the textbook formulas, A and c by complex-step differentiation."""
+    eps = 1e-30
+    A = np.array([np.imag(_mirror_constraints(p, s + 1j * eps * e)) / eps for e in np.eye(7)]).T
+    # c = d/de [A(s + e w) w] at e = 0, by complex step on the directional derivative
+    def Aw(sc):
+        return np.array([np.imag(_mirror_constraints(p, sc + 1j * eps * e)) for e in np.eye(7)]).T @ w / eps
+    h = 1e-6
+    c = (Aw(s + h * w) - Aw(s - h * w)) / (2 * h)
+    M = np.zeros((7, 7))
+    b = np.zeros(7)
+    for i in (1, 2):
+        q2, w1, w2 = s[2 * i - 1], w[2 * i - 2], w[2 * i - 1]
+        L1, Lg1, Lg2 = p[f"L{i}1"], p[f"Lg{i}1"], p[f"Lg{i}2"]
+        m1, m2, I1, I2 = p[f"m{i}1"], p[f"m{i}2"], p[f"I{i}1"], p[f"I{i}2"]
+        H22 = I2 + m2 * Lg2 ** 2
+        H12 = H22 + m2 * L1 * Lg2 * np.cos(q2)
+        H11 = I1 + m1 * Lg1 ** 2 + m2 * L1 ** 2 + H22 + 2 * m2 * L1 * Lg2 * np.cos(q2)
+        k = 2 * i - 2
+        M[k:k + 2, k:k + 2] = [[H11, H12], [H12, H22]]
+        hh = m2 * L1 * Lg2 * np.sin(q2)
+        W = np.array([[p[f"W{i}1[{m}]"] for m in (1, 2, 3)], [p[f"W{i}2[{m}]"] for m in (1, 2, 3)]])
+        ldot = W.T @ np.array([w1, w2])
+        F = []
+        for m in range(3):
+            kk = 3 * (i - 1) + m
+            bh = 0.9 * p[f"l0[{kk + 1}]"]
+            abar = min(max(u[kk] / p[f"fm0[{kk + 1}]"], 0.0), 1.0) * p[f"fm0[{kk + 1}]"]
+            v = ldot[m]
+            cc = (0.25 if v >= 0 else 2.25) / (bh + abs(v))
+            F.append(max(0.0, abar * bh / (bh + abs(v)) - (abar * cc + p[f"b0[{kk + 1}]"]) * v))
+        b[k:k + 2] = W @ np.array(F) + [hh * (2 * w1 * w2 + w2 ** 2), -hh * w1 ** 2]
+    M[4, 4] = M[5, 5] = p["m_obj"]
+    M[6, 6] = p["I_obj"]
+    C = _mirror_constraints(p, s)
+    Minv = np.linalg.inv(M)
+    mu = np.linalg.solve(A @ Minv @ A.T, -c - 2 * p["alpha_b"] * A @ w - p["beta_b"] ** 2 * C - A @ Minv @ b)
+    return Minv @ (b + A.T @ mu), mu, A @ w, C
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_derivatives_and_multipliers_match_an_independent_mirror(pinch_fmus, version):
+    """At random states (off the constraint manifold too: the Baumgarte terms then act),
+    random velocities and inputs, the ME derivatives and the outputs f_i, lambda_i, dQ, dR, Q, R
+    agree with a Python mirror that differentiates the constraints by complex step (A) and a
+    central difference of A(s) s' along s' (c; error ~h^2 |C'''| ~ 1e-12). Measured <= 2.3e-12
+    relative to the largest acceleration / multiplier; bound 1e-9."""
+    from fmu_driver import defaults
+    path = pinch_fmus[version]
+    p = defaults(path)
+    rng = np.random.default_rng(7)
+    base = np.array([1.722421791189686, np.pi / 4, 1.722421791189686, np.pi / 4, 0.0, 0.06521032403490312, 0.0])
+    for trial in range(5):
+        s = base + rng.normal(scale=[0.1, 0.1, 0.1, 0.1, 0.002, 0.002, 0.05])
+        w = rng.normal(scale=[1, 1, 1, 1, 0.02, 0.02, 0.5])
+        u = rng.uniform(0.0, 3.0, size=6)
+        plant = Plant(path, "ME", start={f"u[{k + 1}]": u[k] for k in range(6)}).initialize()
+        try:
+            value = dict(zip(STATES_Q + STATES_W, np.concatenate([s, w])))
+            der = dict(zip(plant.states, plant.derivatives(np.array([value[k] for k in plant.states]))))
+            dx = np.array([der[k] for k in STATES_Q + STATES_W])
+            got = plant.get("f1", "f2", "lam1", "lam2", "dQ1", "dQ2", "dR1", "dR2", "Q1", "Q2", "R1", "R2")
+        finally:
+            plant.free()
+        acc, mu, Cd, C = _mirror(p, s, w, u)
+        print(f"trial {trial}: rel. error s'' {np.abs(dx[7:] - acc).max() / np.abs(acc).max():.2g}, "
+              f"mu {np.abs(got[:4] - mu).max() / np.abs(mu).max():.2g}")
+        np.testing.assert_allclose(dx[:7], w, rtol=0, atol=0)
+        np.testing.assert_allclose(dx[7:], acc, rtol=0, atol=1e-9 * np.abs(acc).max())
+        np.testing.assert_allclose(got[:4], mu, rtol=0, atol=1e-9 * np.abs(mu).max())
+        np.testing.assert_allclose(got[4:8], Cd, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[8:], C, rtol=0, atol=1e-14)

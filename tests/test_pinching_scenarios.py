@@ -98,3 +98,33 @@ def test_printed_signs_turn_the_object_away_and_raise_the_energy(tmp_path):
     th = np.degrees(r["hand.theta"])
     print(f"book signs: theta(1 s) = {th[-1]:.3g} deg, E(1 s)/E(0) = {E[-1] / E[0]:.3g}")
     assert abs(th[-1] + 5.0) > 5.0 and E.max() > 10.0 * E[0]
+
+
+def test_entry_point_and_parameter_checks():
+    from cosim.controller import load_controller_class
+    from controllers.pinching import Pinching
+    assert load_controller_class("pinching") is Pinching
+    with pytest.raises(KeyError):
+        Pinching.check_parameters({"fd": 0.2})
+    with pytest.raises(ValueError, match="r1 = 0"):
+        Pinching.check_parameters({"r1": 0.0})
+    with pytest.raises(ValueError, match="list of 3"):
+        Pinching.check_parameters({"k_e1": [1.0, 1.0]})
+    with pytest.raises(ValueError, match="rank < 2"):
+        Pinching.check_parameters({"W12": [0.005, 0.004, -0.006]})
+    p = Pinching.check_parameters({})
+    assert p["f_d"] == 0.2 and p["theta_d"] == 0.0
+
+
+def test_plugin_defaults_equal_the_plant_defaults():
+    """The plug-in's model parameters are its own (it never reads the FMU); their defaults are the
+    plant's, so a scenario that changes one must change both."""
+    from cosim.evidence import builtin_plant_facts
+    from controllers.pinching import Pinching
+    plant, _ = builtin_plant_facts("finger_pinch")
+    p = Pinching.parameters
+    for name in ("L11", "L12", "L21", "L22", "bx1", "by1", "bx2", "by2", "r1", "r2", "d1", "d2"):
+        assert p[name] == pytest.approx(plant[name], abs=0), name
+    for i in (1, 2):
+        for j in (1, 2):
+            assert p[f"W{i}{j}"] == [pytest.approx(plant[f"W{i}{j}[{m}]"], abs=0) for m in (1, 2, 3)]
