@@ -69,18 +69,20 @@ def test_ke_zero_allowed_records_the_rank_loss(tmp_path):
           "max torque deficit", r["pinch.torque_err"].max(), "final theta deg", np.degrees(r["hand.theta"][-1]))
 
 
-def test_controller_as_a_zenoh_process_gives_the_same_bytes(tmp_path):
-    """The plug-in reads no FMU: as its own process over Zenoh (loopback) the run is bit-identical
-    to the in-process one (1 s; the orchestrator starts and stops the process)."""
+@pytest.mark.parametrize("remote", ("zenoh", "can"))
+def test_controller_as_a_process_gives_the_same_bytes(tmp_path, remote):
+    """The plug-in reads no FMU: as its own process over Zenoh (loopback) or the virtual CAN bus
+    the run is bit-identical to the in-process one (1 s; the orchestrator starts and stops the
+    process)."""
     runs = {}
-    for carrier in ("inproc", "zenoh"):
+    for carrier in ("inproc", remote):
         out = tmp_path / carrier
         assert main(["orchestrate", str(SCENARIOS / "pinch_theta_m5.toml"), "--out", str(out), "--quiet",
                      "--carrier", carrier, "--set", "simulation.stop_time=1.0"]) == 0
         runs[carrier] = results(out)
-    assert runs["inproc"].keys() == runs["zenoh"].keys()
+    assert runs["inproc"].keys() == runs[remote].keys()
     for k in runs["inproc"]:
-        assert np.array_equal(runs["inproc"][k], runs["zenoh"][k]), k
+        assert np.array_equal(runs["inproc"][k], runs[remote][k]), k
 
 
 def test_printed_signs_turn_the_object_away_and_raise_the_energy(tmp_path):
