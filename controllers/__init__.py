@@ -11,6 +11,7 @@ spring_damper      controllers.spring_damper:SpringDamper     naive delayed virt
 muscle_reaching    controllers.muscle_reaching:MuscleReaching  Tahara & Luo muscle-input reaching (9), (21)–(22)
 chain_reaching     controllers.chain_reaching:ChainReaching   hand drive of flexible_chain along a planned
                                                               reaching movement (docs/human_motion.md)
+pinching           controllers.pinching:Pinching              Tahara & Luo pinching with two fingers (60), (62), (63)
 =================  =========================================  ===========================
 
 Every law reads its own plant's output on port ``y`` and the neighbours' (delayed) outputs
