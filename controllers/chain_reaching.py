@@ -150,6 +150,8 @@ class ChainReaching(Controller):
         return {"F": ff + fb, **ref}
 
     # -- what the run shows -------------------------------------------------------------
+    plain_run_evidence = True          # a plain [[controller]] run reports "reaching"
+
     @classmethod
     def metrics(cls, run):
         """Section "reaching": phases of the hand velocity (run and plan), peak velocities,

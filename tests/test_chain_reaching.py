@@ -26,7 +26,6 @@ from controllers.chain_reaching import ChainReaching
 from controllers.reaching import min_hand_jerk
 from cosim.cli import main
 from cosim.controller import Context, load_controller_class
-from cosim.evidence import AgentsInfo, AgentsRun, as_columns
 from cosim.run import run_scenario
 from scenario_tools import write
 
@@ -36,18 +35,12 @@ L, T = 0.2, 2.5
 BASE = {"L": L, "T": T, "m_o": 3.0, "k_o": 10.0}
 
 
-def reaching_metrics(out_dir, controller="hand", plant="obj"):
-    """What the core would report: the plug-in's metrics(run) on the recorded table, with
-    the run seen as one agent (plant, controller) — cosim.evidence.AgentsRun."""
+def reaching_metrics(out_dir):
+    """The plug-in's "reaching" section and notes as the run wrote them to run.json (a plain
+    [[controller]] run: the core asks the plug-in, `plain_run_evidence`)."""
     import json
-    meta = json.loads((Path(out_dir) / "run.json").read_text())
-    params = next(c["parameters"] for c in meta["scenario"]["controller"] if c["name"] == controller)
-    cols = as_columns(pq.read_table(Path(out_dir) / "results.parquet"))
-    info = AgentsInfo(n=1, edges=[], step=meta["scenario"]["simulation"]["step"], output=[],
-                      plants=[plant], controllers=[controller],
-                      controller_params=[ChainReaching.check_parameters(params)], law=ChainReaching)
-    run = AgentsRun(cols, info)
-    return ChainReaching.metrics(run)["reaching"], run.notes
+    m = json.loads((Path(out_dir) / "run.json").read_text())["metrics"]
+    return m["reaching"], m.get("notes", [])
 
 
 # ---------------------------------------------------------------------- parameters
