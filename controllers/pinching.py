@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from cosim.controller import Controller, Port
+from cosim.evidence import Ledger
 
 # the plant's defaults (fmus/finger_pinch/model.toml)
 _A1 = 1.722421791189686
@@ -127,7 +128,50 @@ class Pinching(Controller):
         "q0": [_A1, np.pi / 4, _A1, np.pi / 4], "theta0": 0.0,
         "allow_saturation": False,
         "book_signs": False,
+        # RC-14's criteria over [criteria_after, stop_time]: the "pinch" section of run.json
+        "criteria_after": 4.0, "tol_f": 5e-3, "tol_lambda": 1e-3, "tol_y12": 5e-5, "tol_theta": 1.745e-3,
     }
+    plain_run_evidence = True       # a plain [[controller]] run reports "lyapunov" and "pinch"
+
+    # -- what the run shows (plain-run evidence; `plant` = the finger_pinch plant) ---------
+    @classmethod
+    def energy(cls, run):
+        """E of (67): the plant's kinetic energy E plus this law's potential V."""
+        K, V = run.signal("E"), run.signal("V")
+        if K is None or V is None:
+            return None
+        return Ledger("K + f_d (Y1 − Y2)²/(2(r1 + r2)) + (d1 + d2) k_θ Δθ²/2 (Tahara & Luo (67))",
+                      {"kinetic": K[0, :, 0], "potential": V[0, :, 0]})
+
+    @classmethod
+    def metrics(cls, run):
+        """Section "pinch": the largest |f_i − f_d|, |λ_i|, |Y1 − Y2| and |θ − θ_d| over
+        [criteria_after, stop_time], each against its tolerance, and a verdict that needs the
+        whole window ("pinched" | "not pinched" | "undetermined")."""
+        t = run.t
+        sig = {k: run.signal(k) for k in ("f1", "f2", "lam1", "lam2", "Y12", "theta")}
+        if any(v is None for v in sig.values()):
+            return {}
+        g = {k: v[0, :, 0] for k, v in sig.items()}
+        after = float(run.param("criteria_after", 4.0))
+        stop = float(run.info.stop_time) if run.info.stop_time is not None else float(t[-1])
+        win = t >= after - 1e-12
+        sec: dict[str, Any] = {"window": [after, stop]}
+        if run.status != "complete" or float(t[-1]) < stop - 0.5 * run.dt or not win.any():
+            sec.update(verdict="undetermined", passed=False,
+                       reason=f"the run {run.status}; record to t = {float(t[-1]):g} s, window [{after:g}, {stop:g}] s")
+        else:
+            fd, thd = float(run.param("f_d")), float(run.param("theta_d"))
+            worst = {"f": float(np.abs(np.stack([g["f1"], g["f2"]])[:, win] - fd).max()),
+                     "lambda": float(np.abs(np.stack([g["lam1"], g["lam2"]])[:, win]).max()),
+                     "y12": float(np.abs(g["Y12"][win]).max()),
+                     "theta": float(np.abs(g["theta"][win] - thd).max())}
+            tol = {k: float(run.param(f"tol_{k}")) for k in worst}
+            sec.update({f"max_{k}_error": v for k, v in worst.items()})
+            sec["tolerances"] = tol
+            sec["passed"] = bool(all(worst[k] <= tol[k] for k in worst))
+            sec["verdict"] = "pinched" if sec["passed"] else "not pinched"
+        return {"pinch": sec, "verdict": sec["verdict"], "verdict_pass": sec["passed"]}
 
     @classmethod
     def check_parameters(cls, params):

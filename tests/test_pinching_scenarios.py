@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cosim.cli import main
-from scenario_tools import results
+from scenario_tools import results, run_json
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios" / "tahara"
 
@@ -47,6 +47,13 @@ def test_rc14_criteria(tmp_path, name, theta_d):
     assert rise < 5e-3 * E[0] and E[-1] < 1e-2 * E[0]
     # Y1 - Y2 from the plug-in's kinematics (61) equals the plant's
     np.testing.assert_allclose(r["pinch.Y12"], y12, atol=1e-12)
+    # the run reports the same through the plug-in API: the (67) ledger and the RC-14 section
+    m = run_json(out)["metrics"]
+    assert m["verdict"] == "pinched" and m["verdict_pass"] is True
+    assert m["pinch"]["max_f_error"] == pytest.approx(ef, rel=1e-12)
+    assert m["pinch"]["max_theta_error"] == pytest.approx(np.radians(eth), rel=1e-9)
+    assert m["lyapunov"]["initial"] == pytest.approx(E[0], rel=1e-12)
+    assert "(67)" in m["lyapunov"]["function"]
 
 
 def test_ke_zero_is_refused_with_the_rank_loss(tmp_path, capsys):
