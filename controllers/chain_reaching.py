@@ -41,7 +41,9 @@ sampled drive: half a step late). The movement starts at ``t_start``.
 Metrics (`metrics(run)`): the hand-velocity phases (humps, `reaching.count_phases`) of the
 run and of the plan, peak velocities, the object's tracking error on [t_start, t_start + T]
 and the residual vibration after it: max |x_i − L| and max |v_i| over every mass on
-[t_start + T, t_start + T + 5] (what the run recorded of it).
+[t_start + T, t_start + T + 5] (what the run recorded of it); the verdict "at rest" when
+they stay within tol_x, tol_v (RC-16: 1e-6 m, 1e-6 m/s) over the whole window, "residual
+vibration" when not, "undetermined" when the run did not complete or record the window.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ class ChainReaching(Controller):
 
     parameters = {"n": 10, "L": 0.2, "T": 2.5, "m_o": 3.0, "k_o": 10.0, "model": "mhj",
                   "drive": "kinematic", "m_h": 1.0, "Kp": 400.0, "Kd": 40.0,
-                  "sample": "midpoint", "t_start": 0.0}
+                  "sample": "midpoint", "t_start": 0.0, "tol_x": 1e-6, "tol_v": 1e-6}
 
     @classmethod
     def check_parameters(cls, params):
@@ -95,6 +97,8 @@ class ChainReaching(Controller):
         _number(p, "Kp", 0.0, False, "N/m, the hand position gain")
         _number(p, "Kd", 0.0, False, "N s/m, the hand velocity gain")
         _number(p, "t_start", 0.0, False, "s, when the movement starts")
+        _number(p, "tol_x", 0.0, True, "m, the residual position the verdict allows")
+        _number(p, "tol_v", 0.0, True, "m/s, the residual velocity the verdict allows")
         _number(p, "m_h", 0.0, p["drive"] == "force", "kg, the hand mass of the plant")
         return p
 
@@ -197,6 +201,14 @@ class ChainReaching(Controller):
             run.notes.append("reaching: no residual — the run must record x[1..n], v[1..n] of the "
                              "plant after t_start + T")
         out["reaching"] = sec
+        # the verdict (RC-16): every mass at L and at rest over the whole residual window
+        res = sec.get("residual")
+        full = res is not None and res["window"][1] >= t0 + T + RESIDUAL_WINDOW - 1e-9
+        if run.status != "complete" or not full:
+            out["verdict"], out["verdict_pass"] = "undetermined", False
+        else:
+            ok = res["max_position_error"] <= float(p["tol_x"]) and res["max_velocity"] <= float(p["tol_v"])
+            out["verdict"], out["verdict_pass"] = ("at rest" if ok else "residual vibration"), bool(ok)
         return out
 
 

@@ -221,3 +221,23 @@ def test_the_hold_is_second_order_in_the_step(tmp_path):
         err[h], res[h] = m["object_tracking_error"], m["residual"]["max_velocity"]
     assert 3.6 < err[0.01] / err[0.005] < 4.4
     assert res[0.005] < res[0.01] / 4 and res[0.01] < 1e-6 / 100
+
+
+def test_sensory_delay_leaves_residual_vibration(tmp_path):
+    """Across the network (docs/human_motion.md): the force drive's PD on a 30 ms old hand
+    state leaves the object ringing (RC-16 fails, a residual of ~0.5 mm); no delay leaves it
+    at rest; 40 ms makes the PD loop unstable."""
+    scen = SVININ / "force_n10_delayed.toml"
+
+    def reach(d):
+        out = tmp_path / f"d{d}"
+        res = run_scenario(scen, out, [f"connection.0.delay={d}", f"connection.1.delay={d}"])
+        assert res.status == "complete", res.run.get("error")
+        return reaching_metrics(out)[0], res.run["metrics"]["verdict"]
+
+    m, v = reach(0.0)
+    assert v == "at rest" and m["residual"]["max_position_error"] < 1e-6
+    m, v = reach(0.03)
+    assert v == "residual vibration" and 3e-4 < m["residual"]["max_position_error"] < 1e-3
+    m, v = reach(0.04)
+    assert v == "residual vibration" and m["residual"]["max_position_error"] > 1.0

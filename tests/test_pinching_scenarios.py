@@ -137,3 +137,17 @@ def test_plugin_defaults_equal_the_plant_defaults():
     for i in (1, 2):
         for j in (1, 2):
             assert p[f"W{i}{j}"] == [pytest.approx(plant[f"W{i}{j}[{m}]"], abs=0) for m in (1, 2, 3)]
+
+
+def test_sensory_delay_breaks_the_pinch(tmp_path):
+    """Across the network (docs/human_motion.md): one 1 ms step of sensory delay still
+    pinches; the shipped 20 ms scenario does not."""
+    scen = SCENARIOS / "pinch_theta_m5_delayed.toml"
+    out = tmp_path / "d1ms"
+    assert main(["orchestrate", str(scen), "--out", str(out), "--quiet",
+                 "--set", "connection.0.delay=0.001", "--set", "connection.1.delay=0.001"]) == 0
+    assert run_json(out)["metrics"]["verdict"] == "pinched"
+    out = tmp_path / "d20ms"
+    assert main(["orchestrate", str(scen), "--out", str(out), "--quiet"]) == 0
+    m = run_json(out)["metrics"]
+    assert m["verdict"] == "not pinched" and m["pinch"]["max_theta_error"] > 0.1
