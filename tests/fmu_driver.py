@@ -141,3 +141,17 @@ def defaults(path):
     """Parameter name -> start value from the model description."""
     _, md = _unpacked(str(path))
     return {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
+
+
+def assert_rejected(path, params: dict, text: str) -> None:
+    """Bad parameters: exitInitializationMode returns Error (status 3) and the FMU logs a line
+    containing `text`."""
+    import pytest
+    plant = Plant(path, "CS", params)
+    try:
+        with pytest.raises(FMICallException) as info:
+            plant.initialize()
+        assert info.value.status == 3
+        assert any(text in m for m in plant.messages), plant.messages
+    finally:
+        plant.free()

@@ -14,11 +14,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
-from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from cosim import build
-from fmu_driver import Plant, run_cs
+from fmu_driver import Plant, assert_rejected, run_cs
 
 VERSIONS = (2, 3)
 RESIDUALS = ["Q1", "Q2", "R1", "R2"]
@@ -227,14 +226,7 @@ BAD_PARAMETERS = [
 @pytest.mark.parametrize("params,text", BAD_PARAMETERS)
 def test_bad_parameters_are_an_fmi_error(pinch_fmus, params, text, version):
     """exitInitializationMode returns Error (status 3) and logs one line naming the cause."""
-    plant = Plant(pinch_fmus[version], "CS", params)
-    try:
-        with pytest.raises(FMICallException) as info:
-            plant.initialize()
-        assert info.value.status == 3
-        assert any(text in m for m in plant.messages), plant.messages
-    finally:
-        plant.free()
+    assert_rejected(pinch_fmus[version], params, text)
 
 
 # ------------------------------------------------------------------ independent mirror

@@ -16,13 +16,12 @@ from fractions import Fraction
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from cosim import build
 from cosim.cli import main
 from cosim.errors import BadInput
-from fmu_driver import Plant
+from fmu_driver import Plant, assert_rejected
 from scenario_tools import results, write
 
 VERSIONS = (2, 3)
@@ -407,14 +406,7 @@ BAD_PARAMETERS = [
 @pytest.mark.parametrize("params,text", BAD_PARAMETERS)
 def test_bad_parameters_are_an_fmi_error(chain_fmus, params, text, version):
     """exitInitializationMode returns Error (status 3) and logs one line naming the parameter."""
-    plant = Plant(chain_fmus[3, version], "CS", params)
-    try:
-        with pytest.raises(FMICallException) as info:
-            plant.initialize()
-        assert info.value.status == 3
-        assert any(text in m for m in plant.messages), plant.messages
-    finally:
-        plant.free()
+    assert_rejected(chain_fmus[3, version], params, text)
 
 
 @pytest.mark.parametrize("ref", ["flexible_chain@40", "flexible_chain@0", "flexible_chain@n=31"])

@@ -16,12 +16,11 @@ import math
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from cosim import build
 from cosim.cli import main
-from fmu_driver import Plant, defaults
+from fmu_driver import Plant, assert_rejected, defaults
 from scenario_tools import results, write
 
 VERSIONS = (2, 3)
@@ -477,14 +476,7 @@ BAD_PARAMETERS = [
 @pytest.mark.parametrize("params,text", BAD_PARAMETERS)
 def test_bad_parameters_are_an_fmi_error(arm_fmus, params, text, version):
     """exitInitializationMode returns Error (status 3) and logs one line naming the cause."""
-    plant = Plant(arm_fmus[version], "CS", params)
-    try:
-        with pytest.raises(FMICallException) as info:
-            plant.initialize()
-        assert info.value.status == 3
-        assert any(text in m for m in plant.messages), plant.messages
-    finally:
-        plant.free()
+    assert_rejected(arm_fmus[version], params, text)
 
 
 SCENARIO = """
