@@ -45,7 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from cosim.controller import Controller, Port
-from cosim.evidence import Ledger, json_float
+from cosim.evidence import json_float
 
 from ._common import out, vec
 

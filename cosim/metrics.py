@@ -45,7 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .controller import Controller
-from .evidence import (AgentsInfo, AgentsRun, EdgeInfo, as_columns, find_column,  # noqa: F401
+from .evidence import (AgentsInfo, AgentsRun, EdgeInfo, as_columns,  # noqa: F401 (re-exported)
                        fmu_plant_facts, json_float as _f, rows_of as _rows)
 
 
@@ -368,7 +368,7 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     notes: list[str] = []
     run = AgentsRun(cols, info, notes, status)
     law = _law(info)
-    t, dt = run.t, run.dt
+    dt = run.dt
     out: dict[str, Any] = {}
     energy_tol = float(_vget(info.verdict, "energy_tol", info.options.get("energy_tol", 1e-6)))
 

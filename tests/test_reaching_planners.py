@@ -18,7 +18,6 @@ Object of Figs. 6–7: L = 0.2 m, T = 2.5 s, m_o = 3 kg, k_o = 10 N/m (κ = ωT 
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import mpmath

@@ -1,7 +1,6 @@
 """`cosim sweep` and `cosim report`: one row of metrics and a verdict per run."""
 
 import pyarrow.parquet as pq
-import pytest
 
 from cosim.cli import main
 from scenario_tools import write

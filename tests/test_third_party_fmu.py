@@ -1,13 +1,11 @@
 """FMUs cosim did not build run too: a container FMU made by fmpy's own tooling (its
 binary is fmpy's), and a Model-Exchange-only FMU, against FMPy's own simulation."""
 
-import shutil
 import uuid
 import zipfile
 from pathlib import Path
 
 import numpy as np
-import pytest
 from fmpy import read_model_description, simulate_fmu
 
 from cosim.build import builtin_fmu

@@ -38,6 +38,14 @@ class PeerInfo:
     slot_labels: list[str] = field(default_factory=list)   # "port<-source" per slot (docs)
 
 
+def reject_unknown(table: dict, known, where: str) -> None:
+    """A carrier option table's keys must be among `known` (else a BadInput with a hint)."""
+    from ..errors import BadInput, did_you_mean
+    for k in table:
+        if k not in known:
+            raise BadInput(f"{where}.{k}: unknown key" + did_you_mean(k, known))
+
+
 def release(handle, method: str = "close") -> None:
     """Close a bus or session at the end of a run: a failure to close must not fail a run
     that is ending anyway (and an open Zenoh session would keep the process alive)."""

@@ -40,10 +40,10 @@ import can
 import numpy as np
 
 from .. import dbc as D
-from ..errors import BadInput, did_you_mean
+from ..errors import BadInput
 from ..protocol import MASTER_ID, Counters, Kind, Message
 from ..runtime import Delivery
-from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, release
+from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, reject_unknown, release
 
 MAX_RESENDS = 3
 FLAG_MASK = 0x01           # commit flags: slot-flag frames were sent
@@ -84,9 +84,7 @@ class CanOptions:
     @classmethod
     def from_table(cls, table: dict | None, where: str = "network.can") -> "CanOptions":
         t = dict(table or {})
-        for k in t:
-            if k not in cls.KNOWN:
-                raise BadInput(f"{where}.{k}: unknown key" + did_you_mean(k, cls.KNOWN))
+        reject_unknown(t, cls.KNOWN, where)
         iface = t.get("interface", "remote")
         if iface not in ("remote", "virtual", "socketcan"):
             raise BadInput(f"{where}.interface = {iface!r}: use \"remote\" (python-can-remote on "

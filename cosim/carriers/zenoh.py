@@ -41,7 +41,7 @@ from ..errors import BadInput
 from ..protocol import (HEADER, HEADER_SIZE, MAGIC, MASTER_ID, VERSION, Counters, Kind,
                         Malformed, Message, TickCodec, pack_json, pack_output, pack_ticks,
                         section_of, unpack)
-from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, release
+from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, reject_unknown, release
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free on `host` right now (bind to port 0, read it, release it)."""
@@ -68,10 +68,7 @@ class ZenohOptions:
     @classmethod
     def from_table(cls, table: dict | None, where: str = "network.zenoh") -> "ZenohOptions":
         t = dict(table or {})
-        for k in t:
-            if k not in cls.KNOWN:
-                from ..errors import did_you_mean
-                raise BadInput(f"{where}.{k}: unknown key" + did_you_mean(k, cls.KNOWN))
+        reject_unknown(t, cls.KNOWN, where)
         mode = t.get("mode", "peer")
         if mode not in ("peer", "client"):
             raise BadInput(f"{where}.mode = {mode!r}: use \"peer\" (default) or \"client\"")
