@@ -17,7 +17,9 @@ from .errors import BadInput, CosimError
 EXAMPLES = {
     "build": "cosim build pendulum point_mass",
     "orchestrate": "cosim orchestrate scenarios/pendulum.toml --out runs/pendulum --set plant.p1.parameters.L=2",
-    "sweep": "cosim sweep scenarios/chopra_spong/ex3_delayed_tracking.toml --vary network.delay=0.1,0.5 --out runs/sweep",
+    "sweep": "cosim sweep scenarios/chopra_spong/ex3_delayed_tracking.toml --vary agents.controller.parameters.K=0.5,1,2 --out runs/sweep\n"
+             "         cosim sweep scenarios/chopra_spong/naive_delayed_spring.toml --find-critical agents.graph.delay "
+             "--between 0.05,1.0 --tol 0.005 --out runs/critical",
     "check": "cosim check scenarios/chopra_spong/ex1_point_masses.toml",
     "controller": "cosim controller --endpoint tcp/127.0.0.1:7447 --run-id RUN --name c1",
     "report": "cosim report runs/pendulum",
@@ -76,9 +78,21 @@ def make_parser() -> argparse.ArgumentParser:
 
     s = _sub(subs, "sweep", "run a grid of scenario variants in parallel; one row of metrics per run")
     s.add_argument("scenario", help="the scenario file (TOML)")
-    s.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", required=True,
-                   help="a dotted key (as for --set) and its values; several --vary span a grid, "
-                        "e.g. network.delay=0.1,0.5")
+    s.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a dotted key (as for --set) and its values: V1,V2,… (TOML; commas inside "
+                        "quotes or brackets do not split), LO:HI:STEP or logspace(A,B,N); several "
+                        "--vary span a grid, e.g. agents.controller.parameters.K=0.5:2:0.5")
+    s.add_argument("--find-critical", metavar="KEY", default=None,
+                   help="find by bisection the value of KEY where the verdict changes (with "
+                        "--between; with --vary: at every point of their grid)")
+    s.add_argument("--between", metavar="LO,HI", default=None,
+                   help="the bracket of --find-critical; its two ends must give different verdicts")
+    s.add_argument("--tol", type=float, default=None,
+                   help="--find-critical bisects on the lattice LO + k·TOL (default 1e-3 of "
+                        "--between); use a multiple of the step for a delay")
+    s.add_argument("--verdict", metavar="LABEL", default=None,
+                   help="--find-critical: the boundary of the runs whose verdict is LABEL (e.g. "
+                        "diverged); default: of those with the low end's verdict")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value in every run (dotted path)")
     s.add_argument("--workers", type=_positive_int, default=None, help="processes (default: cores)")
@@ -219,7 +233,8 @@ def cmd_check(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .sweep import run_sweep
-    return run_sweep(args.scenario, args.vary, args.set, args.out, args.workers)
+    return run_sweep(args.scenario, args.vary, args.set, args.out, args.workers,
+                     args.find_critical, args.between, args.tol, args.verdict)
 
 
 def cmd_report(args) -> int:

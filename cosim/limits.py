@@ -19,6 +19,7 @@ MAX_AGENTS = 1000               # agents.n
 MAX_EDGES = 100_000             # directed message edges of a graph (one link each)
 MAX_TABLE = 100_000             # entries of a list in a scenario (delay tables, windows,
                                 # schedule phases, edge lists)
+MAX_AXIS = 10_000               # values of one sweep axis (--vary)
 MAX_SCHEDULE_SAMPLES = 10**6    # steps a schedule_function is sampled on
 MAX_FLUSH_ROWS = 10**6          # simulation.flush_rows: rows buffered before a write
 MIN_BITRATE = 1_000             # bit/s of a CAN bus (nominal and data phase)

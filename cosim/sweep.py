@@ -1,10 +1,28 @@
-"""`cosim sweep`: a grid of scenario variants run in parallel, one row of metrics each.
+"""`cosim sweep`: a grid of scenario variants run in parallel, one row of metrics each —
+or the critical value of one key, where the verdict changes.
 
-Each `--vary KEY=V1,V2,...` is one axis; the grid is their product. Every run is an
-ordinary `orchestrate` run in `runs/<id>/` (id = its index in the grid, zero-padded), so
+Each `--vary KEY=...` is one axis (values, LO:HI:STEP or logspace(A,B,N): cosim.axes);
+the grid is their product. Every run is an ordinary `orchestrate` run in `runs/<id>/`, so
 each can be inspected and re-run alone. `sweep.parquet` has one row per run: the varied
 values, the status, every scalar metric and the verdict; `report.html` summarizes it.
 Runs go to a local process pool (`--workers`, default the number of cores).
+
+Before anything runs every variant is validated and resolved, and an axis (or a `--set`)
+that changes nothing — because more specific values override it, e.g. `agents.graph.delay`
+when every edge has its own delay — is reported: an error for an axis, a warning for a
+`--set`. What counts is the resolved run (plants, controllers, links with their delays,
+the clock) plus the simulation, verdict and metrics settings.
+
+`--find-critical KEY --between LO,HI [--tol T]` runs the two ends, checks that their
+verdicts differ, and bisects on the lattice LO + k·T (default T: 1e-3 of the bracket) until
+two neighbours disagree: the critical value is their middle, the verdicts "below" and
+"above" those of the ends. Two runs "disagree" when one has the low end's verdict and the
+other not — or, with `--verdict LABEL`, when one is LABEL and the other not (e.g.
+`--verdict diverged` for the onset of instability, whatever the stable side is called). A lattice keeps every value tried a valid one when T is a
+multiple of what the key must be (a delay: of the step); a run that is bad input stops the
+search with its message. With `--vary` on other keys it does so for every point of their grid (a stability
+boundary, e.g. the critical delay as a function of a gain). `sweep.json` records
+"critical": {"key", "value", "bracket", "below", "above", "runs", "at"} (a list with --vary).
 """
 
 from __future__ import annotations
@@ -12,28 +30,20 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .axes import parse_axes
 from .errors import BadInput
 from .resolve import resolve
 from .scenario import load_scenario, parse_value
 
-
-def parse_axes(vary: list[str]) -> list[tuple[str, list[str]]]:
-    axes = []
-    for v in vary:
-        if "=" not in v:
-            raise BadInput(f"--vary {v!r}: expected KEY=V1,V2,..., e.g. network.delay=0.1,0.5")
-        key, _, values = v.partition("=")
-        items = [x.strip() for x in values.split(",") if x.strip()]
-        if not items:
-            raise BadInput(f"--vary {v!r}: give at least one value")
-        axes.append((key.strip(), items))
-    return axes
+# scenario sections that reach the run only through the resolved plan (compared as such)
+_PLANNED = ("agents", "network", "plant", "controller", "connection")
 
 
 def _flat(prefix: str, value, out: dict) -> None:
@@ -66,31 +76,56 @@ def _one(job: tuple) -> dict:
     return row
 
 
-def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers: int | None) -> int:
-    axes = parse_axes(vary)
-    # validate every variant before anything runs: a typo fails the sweep, not one run
-    grid = list(itertools.product(*[[(k, v) for v in vals] for k, vals in axes]))
-    for combo in grid:
-        sc, raw = load_scenario(scenario, list(sets) + [f"{k}={v}" for k, v in combo])
-        resolve(sc, scenario, raw)
-    out_dir = Path(out)
+def _signature(scenario: str, overrides: list[str]) -> str:
+    """What a variant makes of the run (see the module docstring); validates it."""
+    from .run import describe
+    sc, raw = load_scenario(scenario, overrides)
+    plan = resolve(sc, scenario, raw)
+    rest = {k: v for k, v in sc.model_dump(mode="json").items() if k not in _PLANNED}
+    return json.dumps({"run": describe(plan), "rest": rest}, sort_keys=True, default=str)
+
+
+def _overriding_hint(scenario: str, key: str) -> str:
+    """Which more specific values override a graph-wide delay, when that is the reason."""
+    if key not in ("agents.graph.delay", "network.delay"):
+        return ""
     try:
-        (out_dir / "runs").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise BadInput(f"--out {out!r}: cannot create the sweep folder: {exc.strerror}") from None
-    width = len(str(len(grid) - 1))
-    jobs = [(i, scenario, list(sets) + [f"{k}={v}" for k, v in combo],
-             str(out_dir / "runs" / f"{i:0{width}d}")) for i, combo in enumerate(grid)]
-    workers = workers or os.cpu_count() or 1
-    if workers == 1:
-        rows = [_one(j) for j in jobs]
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(_one, jobs))
-    for row, combo in zip(rows, grid):
-        for k, v in combo:
-            val = parse_value(v)
-            row[f"vary.{k}"] = float(val) if isinstance(val, (int, float)) and not isinstance(val, bool) else str(val)
+        _, raw = load_scenario(scenario)
+    except BadInput:
+        return ""
+    edges = ((raw.get("agents") or {}).get("graph") or {}).get("edges")
+    if isinstance(edges, list) and edges and all(isinstance(e, (list, dict)) and len(e) >= 3 for e in edges):
+        return " — every edge of agents.graph.edges gives its own delay; vary those instead"
+    if key == "network.delay" and ((raw.get("agents") or {}).get("graph") or {}).get("delay") is not None:
+        return " — agents.graph.delay overrides it"
+    return ""
+
+
+def check_effect(scenario: str, sets: list[str], axes: list[tuple[str, list[str]]]) -> list[list[str]]:
+    """The overrides of every grid point, after checking that each axis changes the run
+    (BadInput otherwise) and warning about `--set`s that change nothing."""
+    grid = [list(c) for c in itertools.product(*[[f"{k}={v}" for v in vals] for k, vals in axes])]
+    sigs = {tuple(c): _signature(scenario, list(sets) + c) for c in grid}
+    for a, (key, vals) in enumerate(axes):
+        if len(vals) < 2:
+            continue
+        groups: dict[tuple, set] = {}
+        for c in grid:
+            groups.setdefault(tuple(c[:a] + c[a + 1:]), set()).add(sigs[tuple(c)])
+        if all(len(g) == 1 for g in groups.values()):
+            raise BadInput(f"--vary {key}: no effect — every value gives the same run "
+                           f"(more specific settings override it){_overriding_hint(scenario, key)}")
+    base = grid[0] if grid else []
+    for i, s in enumerate(sets):
+        others = list(sets[:i]) + list(sets[i + 1:])
+        if _signature(scenario, others + base) == sigs[tuple(base)]:
+            print(f"cosim: warning: --set {s} changes nothing (the scenario already has that "
+                  f"value, or more specific settings override it){_overriding_hint(scenario, s.partition('=')[0].strip())}",
+                  file=sys.stderr)
+    return grid
+
+
+def _write_table(rows: list[dict], out_dir: Path) -> None:
     columns = sorted({k for r in rows for k in r}, key=lambda c: (not c.startswith("vary."), c))
     table = {}
     for c in columns:
@@ -100,6 +135,51 @@ def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers
         else:
             table[c] = pa.array([None if v is None else str(v) for v in vals], pa.string())
     pq.write_table(pa.table(table), out_dir / "sweep.parquet")
+
+
+def _label(assignments: list[str], row: dict) -> None:
+    for a in assignments:
+        k, _, v = a.partition("=")
+        val = parse_value(v)
+        row[f"vary.{k}"] = float(val) if isinstance(val, (int, float)) and not isinstance(val, bool) else str(val)
+
+
+def _folder(out: str) -> Path:
+    out_dir = Path(out)
+    try:
+        (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"--out {out!r}: cannot create the sweep folder: {exc.strerror}") from None
+    return out_dir
+
+
+def _pool_map(fn, jobs: list, workers: int | None) -> list:
+    workers = min(workers or os.cpu_count() or 1, max(1, len(jobs)))
+    if workers == 1:
+        return [fn(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(fn, jobs))
+
+
+def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers: int | None,
+              find_critical: str | None = None, between: str | None = None,
+              tol: float | None = None, verdict: str | None = None) -> int:
+    axes = parse_axes(vary)
+    if find_critical is not None:
+        return _run_critical(scenario, axes, sets, out, workers, find_critical, between, tol, verdict)
+    if verdict is not None:
+        raise BadInput("--verdict is an option of --find-critical")
+    if not axes:
+        raise BadInput("cosim sweep: give at least one --vary KEY=... (or --find-critical KEY)")
+    grid = check_effect(scenario, sets, axes)
+    out_dir = _folder(out)
+    width = len(str(len(grid) - 1))
+    jobs = [(i, scenario, list(sets) + combo, str(out_dir / "runs" / f"{i:0{width}d}"))
+            for i, combo in enumerate(grid)]
+    rows = _pool_map(_one, jobs, workers)
+    for row, combo in zip(rows, grid):
+        _label(combo, row)
+    _write_table(rows, out_dir)
     (out_dir / "sweep.json").write_text(json.dumps({"scenario": scenario, "vary": vary, "set": sets,
                                                    "runs": len(rows)}, indent=2))
     from .report import make_report
@@ -107,3 +187,104 @@ def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers
     failed = sum(1 for r in rows if r["status"] != "complete")
     print(f"{len(rows)} runs ({failed} not complete) → {out_dir / 'sweep.parquet'}")
     return 0 if failed == 0 else 1
+
+
+# -- critical values ---------------------------------------------------------------------
+
+def _bracket(text: str | None, key: str) -> tuple[float, float]:
+    if not text or "," not in text:
+        raise BadInput(f"--find-critical {key} needs --between LO,HI (two numbers)")
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise BadInput(f"--between {text!r}: expected two numbers LO,HI") from None
+    if not hi > lo:
+        raise BadInput(f"--between {text!r}: HI must be greater than LO")
+    return lo, hi
+
+
+def _verdict_of(row: dict) -> str:
+    """The verdict of a run; a run that did not complete is its status (failed, …)."""
+    if row.get("status") != "complete":
+        return str(row.get("status"))
+    return str(row.get("verdict"))
+
+
+def _bisect(job: tuple) -> tuple[dict, list[dict]]:
+    """Bisection on the lattice LO + k·tol (k = 0 … K, the last point HI): every value tried is
+    one a scenario accepts when tol is a multiple of its grid (a delay and the step)."""
+    from .axes import grid_value
+    scenario, sets, at, key, lo, hi, tol, folder, label = job
+    rows: list[dict] = []
+    K = max(1, int(round((hi - lo) / tol)))
+    value = lambda k: hi if k == K else float(grid_value(lo + k * tol))
+
+    def verdict(k: int) -> str:
+        assignment = f"{key}={value(k)!r}"
+        row = _one((len(rows), scenario, list(sets) + at + [assignment], str(Path(folder) / f"{len(rows):03d}")))
+        _label(at + [assignment], row)
+        rows.append(row)
+        if row["status"] == "bad input":
+            raise BadInput(f"--find-critical {key} = {value(k)!r}: {row.get('error')}")
+        return _verdict_of(row)
+
+    k_lo, k_hi = 0, K
+    below, above = verdict(k_lo), verdict(k_hi)
+    # the class of a run: its verdict is (not) the one asked for, or (not) the low end's
+    side = (lambda v: v == label) if label else (lambda v: v == below)
+    found = {"key": key, "at": {a.partition("=")[0]: parse_value(a.partition("=")[2]) for a in at},
+             "below": below, "above": above}
+    if side(below) == side(above):
+        what = f"{label!r} at neither end" if label and not side(below) else f"{below!r} and {above!r}"
+        found.update(value=None, bracket=[lo, hi], runs=len(rows),
+                     error=f"the ends give {what}: no change of verdict in [{lo:g}, {hi:g}]")
+        return found, rows
+    low_side = side(below)
+    while k_hi - k_lo > 1:
+        k = (k_lo + k_hi) // 2
+        if side(verdict(k)) == low_side:
+            k_lo = k
+        else:
+            k_hi = k
+    a, b = value(k_lo), value(k_hi)
+    found.update(value=0.5 * (a + b), bracket=[a, b], runs=len(rows))
+    return found, rows
+
+
+def _run_critical(scenario, axes, sets, out, workers, key, between, tol, label=None) -> int:
+    lo, hi = _bracket(between, key)
+    tol = float(tol) if tol is not None else 1e-3 * (hi - lo)
+    if not tol > 0:
+        raise BadInput(f"--tol {tol!r}: must be > 0")
+    if any(k == key for k, _ in axes):
+        raise BadInput(f"--find-critical {key}: the key is also a --vary axis")
+    # both ends must be valid variants and the key must change the run
+    grid = check_effect(scenario, sets, axes + [(key, [repr(lo), repr(hi)])])
+    points = [c[:-1] for c in grid[::2]]          # the other axes' grid (key varies fastest)
+    out_dir = _folder(out)
+    width = len(str(max(len(points) - 1, 0)))
+    jobs = [(scenario, list(sets), at, key, lo, hi, tol, str(out_dir / "runs" / f"{i:0{width}d}"), label)
+            for i, at in enumerate(points)]
+    results = _pool_map(_bisect, jobs, workers)
+    found = [f for f, _ in results]
+    rows = [r for _, rs in results for r in rs]
+    _write_table(rows, out_dir)
+    critical = found[0] if len(found) == 1 and not axes else found
+    (out_dir / "sweep.json").write_text(json.dumps({"scenario": scenario, "vary": [f"{k}=" + ",".join(v) for k, v in axes],
+                                                   "set": sets, "runs": len(rows), "critical": critical},
+                                                  indent=2, default=str))
+    from .report import make_report
+    make_report(out_dir)
+    bad = [f for f in found if f["value"] is None]
+    for f in found:
+        at = ", ".join(f"{k} = {v}" for k, v in f["at"].items())
+        where = f" at {at}" if at else ""
+        if f["value"] is None:
+            print(f"cosim: --find-critical {key}{where}: {f['error']}", file=sys.stderr)
+        else:
+            print(f"critical {key} = {f['value']:.6g}{where}  (bracket [{f['bracket'][0]:.6g}, "
+                  f"{f['bracket'][1]:.6g}]; below: {f['below']}, above: {f['above']}; {f['runs']} runs)")
+    if bad and len(bad) == len(found):
+        raise BadInput(f"--between {lo:g},{hi:g}: both ends give the same verdict "
+                       f"({bad[0]['below']!r}); widen the bracket so that they differ")
+    return 0 if not bad else 1

@@ -1,0 +1,91 @@
+"""Sweep axes (ranges, logspace, TOML values), keys that change nothing, and the critical
+value search of `cosim sweep --find-critical`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from cosim.axes import parse_axes
+from cosim.cli import main
+from cosim.errors import BadInput
+
+SCEN = Path(__file__).resolve().parents[1] / "scenarios" / "chopra_spong"
+
+
+def test_ranges_logspace_and_toml_values():
+    axes = dict(parse_axes(["a=0:1:0.25", "b=0.1:0.3:0.1", "c=1:7:3", "d=logspace(-2,0,3)",
+                            'e={ model = "jitter", mean = 0.1, std = 0.02 },0.5',
+                            'f="x,y",[1, 2]']))
+    assert axes["a"] == ["0", "0.25", "0.5", "0.75", "1"]
+    assert axes["b"] == ["0.1", "0.2", "0.3"]           # LO + k·STEP, not accumulated: no 0.30000000000000004
+    assert axes["c"] == ["1", "4", "7"]
+    assert axes["d"] == ["0.01", "0.1", "1"]
+    assert axes["e"] == ['{ model = "jitter", mean = 0.1, std = 0.02 }', "0.5"]
+    assert axes["f"] == ['"x,y"', "[1, 2]"]
+
+
+@pytest.mark.parametrize("spec,needle", [
+    ("k=1:0:0.1", "reversed"), ("k=0:1:0", "step"), ("k=0:1:-1", "step"),
+    ("k=logspace(0,1,1)", "2 to"), ("k=logspace(1,0,3)", "reversed"), ("k=", "at least one value"),
+    ("k=[1,2", "unbalanced"), ("k", "expected KEY="), ("=1,2", "empty key")])
+def test_bad_axes_are_bad_input(spec, needle):
+    with pytest.raises(BadInput, match=needle):
+        parse_axes([spec])
+
+
+def test_an_axis_that_changes_nothing_is_refused_before_any_run(tmp_path, capsys):
+    """ex3's edges each carry their own delay: the graph-wide delay is overridden."""
+    out = tmp_path / "s"
+    rc = main(["sweep", str(SCEN / "ex3_delayed_tracking.toml"), "--vary", "agents.graph.delay=0.1,0.5",
+               "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no effect" in err and "agents.graph.edges gives its own delay" in err
+    assert not out.exists()
+
+
+def test_a_set_that_changes_nothing_is_a_warning(tmp_path, capsys):
+    rc = main(["sweep", str(SCEN / "ex1_point_masses.toml"), "--vary", "agents.controller.parameters.K=1,2",
+               "--set", "simulation.stop_time=1.0", "--set", "simulation.seed=1", "--workers", "1",
+               "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "--set simulation.seed=1 changes nothing" in err and "stop_time" not in err
+
+
+def test_find_critical_delay_of_the_naive_spring_damper(tmp_path, capsys):
+    """RC-10's naive delayed spring-damper: stable at 0.3 s, diverging at 1 s. The search runs
+    on the lattice 0.3 + k·0.01 (every delay a multiple of the 0.01 s step) and brackets the
+    onset of the diverged verdict between two neighbours."""
+    out = tmp_path / "crit"
+    rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), "--find-critical", "agents.graph.delay",
+               "--between", "0.3,1.0", "--tol", "0.01", "--verdict", "diverged", "--workers", "1",
+               "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    crit = json.loads((out / "sweep.json").read_text())["critical"]
+    a, b = crit["bracket"]
+    assert b - a == pytest.approx(0.01) and crit["value"] == pytest.approx(0.5 * (a + b))
+    assert crit["below"] == "converged to rest" and crit["above"] == "diverged"
+    # the delayed characteristic equation s² + Bs + K + (Bs + K)e^{−sT} = 0 (K = 1, B = 0.5) has
+    # imaginary roots at T* = 2 atan(B√2)/√2 = 0.870 s; the verdict needs a tenfold energy growth
+    # within the 60 s run, which a loop just past T* does not show: the bracket lies above T*
+    assert 0.87 < a < b < 1.0
+    assert f"critical agents.graph.delay = {crit['value']:.6g}" in text
+    assert (out / "sweep.parquet").exists() and (out / "report.html").exists()
+
+
+def test_find_critical_needs_ends_that_disagree(tmp_path, capsys):
+    rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), "--find-critical", "agents.graph.delay",
+               "--between", "0.1,0.3", "--tol", "0.1", "--verdict", "diverged", "--workers", "1",
+               "--out", str(tmp_path / "c"), "--set", "simulation.stop_time=20"])
+    assert rc == 2 and "both ends give the same verdict" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("between", ["0.3", "a,b", "1.0,0.3"])
+def test_bad_bracket_is_bad_input(tmp_path, capsys, between):
+    rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), "--find-critical", "agents.graph.delay",
+               "--between", between, "--out", str(tmp_path / "c")])
+    assert rc == 2 and "--between" in capsys.readouterr().err
