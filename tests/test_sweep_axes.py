@@ -89,3 +89,27 @@ def test_bad_bracket_is_bad_input(tmp_path, capsys, between):
     rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), "--find-critical", "agents.graph.delay",
                "--between", between, "--out", str(tmp_path / "c")])
     assert rc == 2 and "--between" in capsys.readouterr().err
+
+
+def test_two_axis_report_is_self_contained_and_starts_with_the_map(tmp_path, capsys):
+    """A 2 × 2 grid over the delay and the gain of the naive spring-damper: report.html opens
+    with the stability map (verdict colours over both axes) and a metric map, every image
+    embedded (no file the page would need), then the table of runs."""
+    import base64
+    import re
+    out = tmp_path / "map"
+    rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), "--vary", "agents.graph.delay=0.3,1.0",
+               "--vary", "agents.controller.parameters.K=0.5,1.0", "--set", "simulation.stop_time=30",
+               "--workers", "1", "--out", str(out)])
+    assert rc == 0
+    page = (out / "report.html").read_text()
+    assert "<h2>stability map</h2>" in page
+    assert page.index("<h2>stability map</h2>") < page.index("<img") < page.index("<h2>runs</h2>")
+    srcs = re.findall(r"<img src='([^']*)'", page)
+    assert len(srcs) >= 2 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert all(base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n" for s in srcs)
+    assert not list(out.glob("*.png"))            # nothing beside the page
+    # the run report lists nested metrics too (not only the top-level verdict)
+    assert main(["report", str(out / "runs" / "0")]) == 0
+    run_page = (out / "runs" / "0" / "report.html").read_text()
+    assert "lyapunov.monotone" in run_page and "verdict_detail.after" in run_page
