@@ -96,6 +96,14 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value in every run (dotted path)")
     s.add_argument("--workers", type=_positive_int, default=None, help="processes (default: cores)")
+    s.add_argument("--executor", default="pool", metavar="pool|dask[=ADDRESS]",
+                   help="where the runs go: a local process pool (default), or a Dask distributed "
+                        "scheduler at ADDRESS (plain dask: a LocalCluster on 127.0.0.1)")
+    s.add_argument("--resume", action="store_true",
+                   help="take the rows of runs already complete in --out with the same scenario")
+    s.add_argument("--keep", choices=("results", "failed", "none"), default="none",
+                   help="which runs keep results.parquet, energy.parquet and plots (every run "
+                        "keeps run.json; default none)")
     s.add_argument("--out", required=True, help="sweep folder: sweep.parquet, runs/<id>/, report.html")
 
     c = _sub(subs, "check", "validate a scenario; report the graph's hypotheses and which theorems apply")
@@ -234,7 +242,8 @@ def cmd_check(args) -> int:
 def cmd_sweep(args) -> int:
     from .sweep import run_sweep
     return run_sweep(args.scenario, args.vary, args.set, args.out, args.workers,
-                     args.find_critical, args.between, args.tol, args.verdict)
+                     args.find_critical, args.between, args.tol, args.verdict, args.executor,
+                     args.resume, args.keep)
 
 
 def cmd_report(args) -> int:

@@ -5,7 +5,12 @@ Each `--vary KEY=...` is one axis (values, LO:HI:STEP or logspace(A,B,N): cosim.
 the grid is their product. Every run is an ordinary `orchestrate` run in `runs/<id>/`, so
 each can be inspected and re-run alone. `sweep.parquet` has one row per run: the varied
 values, the status, every scalar metric and the verdict; `report.html` summarizes it.
-Runs go to a local process pool (`--workers`, default the number of cores).
+Runs go to a local process pool (`--workers`, default the number of cores) or, with
+`--executor dask[=ADDRESS]`, to a Dask distributed scheduler (a LocalCluster on 127.0.0.1
+when no address is given); the rows are the same either way (no timings in them).
+`--resume` takes the rows of runs already complete in the folder with the same scenario;
+`--keep results|failed|none` (default none) says which runs keep their results, ledgers
+and plots — every run keeps its run.json.
 
 Before anything runs every variant is validated and resolved, and an axis (or a `--set`)
 that changes nothing — because more specific values override it, e.g. `agents.graph.delay`
@@ -58,16 +63,61 @@ def _flat(prefix: str, value, out: dict) -> None:
         out[prefix] = value
 
 
+KEEP = ("results", "failed", "none")
+BULKY = ("results.parquet", "energy.parquet", "results.parquet.parts")
+
+
+def _row(run: dict) -> dict:
+    """A run's row of sweep.parquet: status, every scalar metric, the error (no timings:
+    the rows are the same whichever executor, machine or load ran them)."""
+    row = {"status": run.get("status")}
+    _flat("", run.get("metrics", {}) or {}, row)
+    if run.get("error"):
+        row["error"] = run["error"]["message"]
+    return row
+
+
+def _resumable(scenario: str, overrides: list[str], out_dir: Path) -> dict | None:
+    """The row of a run already complete in `out_dir` with this very scenario, or None."""
+    try:
+        run = json.loads((out_dir / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if run.get("status") != "complete":
+        return None
+    from .run import _jsonable
+    _, raw = load_scenario(scenario, overrides)
+    return _row(run) if json.dumps(_jsonable(raw), sort_keys=True, default=str) == \
+        json.dumps(run.get("scenario"), sort_keys=True, default=str) else None
+
+
+def _prune(out_dir: Path, status: str, keep: str) -> None:
+    """Per-run folders keep run.json always; results, ledgers and plots only as asked."""
+    if keep == "results" or (keep == "failed" and status != "complete"):
+        return
+    import shutil
+    for name in BULKY:
+        p = out_dir / name
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    for png in out_dir.glob("*.png"):
+        png.unlink(missing_ok=True)
+
+
 def _one(job: tuple) -> dict:
-    index, scenario, overrides, out_dir = job
+    index, scenario, overrides, out_dir, *opts = job
+    resume, keep = (list(opts) + [False, "results"][len(opts):])[:2]
     from .run import run_scenario
+    row = _resumable(scenario, overrides, Path(out_dir)) if resume else None
+    if row is not None:
+        row["run"] = Path(out_dir).name
+        return row
     try:
         res = run_scenario(scenario, out_dir, overrides)
-        row = {"status": res.status}
-        _flat("", res.run.get("metrics", {}), row)
-        row["loop_wall_s"] = res.run.get("loop_wall_s", 0.0)
-        if res.run.get("error"):
-            row["error"] = res.run["error"]["message"]
+        row = _row(res.run)
+        _prune(Path(out_dir), res.status, keep)
     except BadInput as exc:
         row = {"status": "bad input", "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one broken run must not lose the sweep's table
@@ -153,7 +203,13 @@ def _folder(out: str) -> Path:
     return out_dir
 
 
-def _pool_map(fn, jobs: list, workers: int | None) -> list:
+def _pool_map(fn, jobs: list, workers: int | None, executor: str = "pool") -> list:
+    """Run `fn` over `jobs` in order: a local process pool, or a Dask distributed scheduler
+    (`dask=ADDRESS`; plain `dask`: a LocalCluster on 127.0.0.1 for the sweep's duration)."""
+    if executor.startswith("dask"):
+        return _dask_map(fn, jobs, workers, executor.partition("=")[2] or None)
+    if executor != "pool":
+        raise BadInput(f"--executor {executor!r}: use pool or dask[=ADDRESS]")
     workers = min(workers or os.cpu_count() or 1, max(1, len(jobs)))
     if workers == 1:
         return [fn(j) for j in jobs]
@@ -161,12 +217,35 @@ def _pool_map(fn, jobs: list, workers: int | None) -> list:
         return list(pool.map(fn, jobs))
 
 
+def _dask_map(fn, jobs: list, workers: int | None, address: str | None) -> list:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise BadInput("--executor dask needs Dask distributed: pip install 'cosim[cluster]'") from None
+    cluster = None
+    try:
+        if address is None:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, host="127.0.0.1", dashboard_address=None)
+        with Client(cluster if cluster is not None else address, timeout="30s") as client:
+            return client.gather(client.map(fn, jobs, pure=False))
+    except OSError as exc:
+        raise BadInput(f"--executor dask={address}: cannot reach the scheduler ({exc})") from None
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
 def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers: int | None,
               find_critical: str | None = None, between: str | None = None,
-              tol: float | None = None, verdict: str | None = None) -> int:
+              tol: float | None = None, verdict: str | None = None, executor: str = "pool",
+              resume: bool = False, keep: str = "none") -> int:
+    if keep not in KEEP:
+        raise BadInput(f"--keep {keep!r}: use results, failed or none")
     axes = parse_axes(vary)
     if find_critical is not None:
-        return _run_critical(scenario, axes, sets, out, workers, find_critical, between, tol, verdict)
+        return _run_critical(scenario, axes, sets, out, workers, find_critical, between, tol, verdict,
+                             executor)
     if verdict is not None:
         raise BadInput("--verdict is an option of --find-critical")
     if not axes:
@@ -174,9 +253,9 @@ def run_sweep(scenario: str, vary: list[str], sets: list[str], out: str, workers
     grid = check_effect(scenario, sets, axes)
     out_dir = _folder(out)
     width = len(str(len(grid) - 1))
-    jobs = [(i, scenario, list(sets) + combo, str(out_dir / "runs" / f"{i:0{width}d}"))
+    jobs = [(i, scenario, list(sets) + combo, str(out_dir / "runs" / f"{i:0{width}d}"), resume, keep)
             for i, combo in enumerate(grid)]
-    rows = _pool_map(_one, jobs, workers)
+    rows = _pool_map(_one, jobs, workers, executor)
     for row, combo in zip(rows, grid):
         _label(combo, row)
     _write_table(rows, out_dir)
@@ -251,7 +330,8 @@ def _bisect(job: tuple) -> tuple[dict, list[dict]]:
     return found, rows
 
 
-def _run_critical(scenario, axes, sets, out, workers, key, between, tol, label=None) -> int:
+def _run_critical(scenario, axes, sets, out, workers, key, between, tol, label=None,
+                  executor: str = "pool") -> int:
     lo, hi = _bracket(between, key)
     tol = float(tol) if tol is not None else 1e-3 * (hi - lo)
     if not tol > 0:
@@ -265,7 +345,7 @@ def _run_critical(scenario, axes, sets, out, workers, key, between, tol, label=N
     width = len(str(max(len(points) - 1, 0)))
     jobs = [(scenario, list(sets), at, key, lo, hi, tol, str(out_dir / "runs" / f"{i:0{width}d}"), label)
             for i, at in enumerate(points)]
-    results = _pool_map(_bisect, jobs, workers)
+    results = _pool_map(_bisect, jobs, workers, executor)
     found = [f for f, _ in results]
     rows = [r for _, rs in results for r in rs]
     _write_table(rows, out_dir)

@@ -113,3 +113,49 @@ def test_two_axis_report_is_self_contained_and_starts_with_the_map(tmp_path, cap
     assert main(["report", str(out / "runs" / "0")]) == 0
     run_page = (out / "runs" / "0" / "report.html").read_text()
     assert "lyapunov.monotone" in run_page and "verdict_detail.after" in run_page
+
+
+GRID = ["--vary", "agents.graph.delay=0.3,1.0", "--vary", "agents.controller.parameters.K=0.5,1.0",
+        "--set", "simulation.stop_time=20"]
+
+
+def _rows(folder):
+    import pyarrow.parquet as pq
+    return pq.read_table(folder / "sweep.parquet").to_pylist()
+
+
+def test_dask_localcluster_and_pool_give_the_same_rows(tmp_path, capsys):
+    """The same grid through the process pool and through Dask distributed (a LocalCluster
+    on 127.0.0.1, started and closed by the sweep): identical sweep.parquet rows."""
+    assert main(["sweep", str(SCEN / "naive_delayed_spring.toml"), *GRID, "--workers", "2",
+                 "--out", str(tmp_path / "pool")]) == 0
+    assert main(["sweep", str(SCEN / "naive_delayed_spring.toml"), *GRID, "--workers", "2",
+                 "--executor", "dask", "--out", str(tmp_path / "dask")]) == 0
+    a, b = _rows(tmp_path / "pool"), _rows(tmp_path / "dask")
+    assert len(a) == 4 and a == b
+
+
+def test_keep_and_resume(tmp_path, capsys):
+    """Default --keep none: every run keeps run.json, none its results; --keep failed keeps
+    them only for runs that did not complete; --resume reruns nothing that is complete."""
+    out = tmp_path / "s"
+    args = ["sweep", str(SCEN / "naive_delayed_spring.toml"), *GRID, "--workers", "1", "--out", str(out)]
+    assert main(args) == 0
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == 4 and all((r / "run.json").exists() for r in runs)
+    assert not any((r / "results.parquet").exists() or list(r.glob("*.png")) for r in runs)
+    first = _rows(out)
+    stamps = [(r / "run.json").stat().st_mtime_ns for r in runs]
+    assert main(args + ["--resume"]) == 0
+    assert [(r / "run.json").stat().st_mtime_ns for r in runs] == stamps     # nothing rerun
+    assert _rows(out) == first
+    kept = tmp_path / "k"
+    assert main(["sweep", str(SCEN / "naive_delayed_spring.toml"), *GRID, "--workers", "1",
+                 "--keep", "results", "--out", str(kept)]) == 0
+    assert all((r / "results.parquet").exists() for r in (kept / "runs").iterdir())
+
+
+def test_unknown_executor_is_bad_input(tmp_path, capsys):
+    rc = main(["sweep", str(SCEN / "naive_delayed_spring.toml"), *GRID, "--executor", "ray",
+               "--out", str(tmp_path / "s")])
+    assert rc == 2 and "--executor" in capsys.readouterr().err
