@@ -201,6 +201,8 @@ def cmd_check(args) -> int:
         for c in plan.controllers:
             where = "process" if c.process else "in-process"
             print(f"  {c.name:10s} {c.plugin} ({where}) params {c.params}")
+            for line in _check_notes(plan, c, args.scenario):
+                print(f"      {line}")
     print("connections:")
     for l in plan.links:
         delay = "local" if l.local else (l.delay if l.delay is not None else 0)
@@ -215,6 +217,17 @@ def cmd_check(args) -> int:
         except ImportError:
             pass
     return 0
+
+
+def _check_notes(plan, c, source) -> list[str]:
+    """The plug-in's own `check_notes` for its parameters and its plant's scenario values."""
+    plant = next(({"parameters": dict(p.parameters), "start": dict(p.start)}
+                  for p in plan.plants if p.name == c.plant), None)
+    try:
+        return [str(line) for line in c.cls.check_notes(c.params, plant)]
+    except (ValueError, TypeError) as exc:
+        raise BadInput(f"{source}: controller[{c.name}].parameters: plug-in {c.plugin!r} rejects them "
+                       f"for plant {c.plant!r}: {exc}") from None
 
 
 def cmd_sweep(args) -> int:

@@ -38,6 +38,9 @@ channels, momentum). See `cosim.evidence` for an example. A class that sets
 `plain_run_evidence = True` is also asked `energy` and `metrics` after a plain
 [[controller]] run: the run is then an `AgentsRun` of one agent (the controller and its
 `plant`, no edges).
+
+`cosim check` prints, under each controller, the lines its class method `check_notes`
+returns (a gain condition evaluated for the scenario's parameters, say).
 """
 
 from __future__ import annotations
@@ -174,6 +177,15 @@ class Controller:
         `setting` (a `cosim.hypotheses.TheoremSetting`: scattering, delays, switching, the
         law's parameters, the plants' values), and notes to print. Default: none."""
         return (), []
+
+    @classmethod
+    def check_notes(cls, params: Mapping[str, Any], plant: Mapping[str, Any] | None = None) -> list[str]:
+        """For `cosim check`: lines printed under this controller's line (e.g. a theorem's
+        gain condition evaluated for `params`, the checked parameters). `plant`: the
+        scenario's {"parameters": …, "start": …} of the controller's `plant` (None without
+        one) — what the check may know and the controller itself does not. Raise ValueError
+        for a combination that is bad input (`cosim check` then exits 2). Default: none."""
+        return []
 
     @classmethod
     def metrics(cls, run) -> dict:
