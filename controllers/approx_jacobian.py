@@ -350,3 +350,170 @@ def _reach_metrics(run, col: str, tol: float, by, est: str | tuple[str, ...], wh
     out["verdict"] = m["verdict"]
     out["verdict_pass"] = m["passed"]
     return out
+
+
+# -- §4: the adaptive Jacobian tracking law ---------------------------------------------------
+def kin_regressor(q, dq) -> np.ndarray:
+    """Y_k(q, q̇) with J(q) q̇ = Y_k θ_k, θ_k = (L1, L2) (Property 4)."""
+    s1, c1 = math.sin(q[0]), math.cos(q[0])
+    s12, c12 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
+    w = dq[0] + dq[1]
+    return np.array([[-s1 * dq[0], -s12 * w], [c1 * dq[0], c12 * w]])
+
+
+def dyn_regressor(q, dq, v, a) -> np.ndarray:
+    """Y_d(q, q̇, v, a) with M(q) a + C(q, q̇) v + g(q) = Y_d θ_d (Property 3, (42)) for arm2:
+    θ_d = (p1, p2, p3, p4, p5), M11 = p1 + 2p3 c2, M12 = p2 + p3 c2, M22 = p2,
+    C = p3 s2 [[−q̇2, −(q̇1 + q̇2)], [q̇1, 0]], g = (p4 c1 + p5 c12, p5 c12)."""
+    c1, c2, s2, c12 = math.cos(q[0]), math.cos(q[1]), math.sin(q[1]), math.cos(q[0] + q[1])
+    return np.array([
+        [a[0], a[1], 2 * c2 * a[0] + c2 * a[1] - s2 * dq[1] * v[0] - s2 * (dq[0] + dq[1]) * v[1], c1, c12],
+        [0.0, a[0] + a[1], c2 * a[0] + s2 * dq[0] * v[0], 0.0, c12]])
+
+
+def arm2_theta_d(p: Mapping[str, float]) -> np.ndarray:
+    """θ_d of `dyn_regressor` for arm2 parameters (the plant's truth, for comparisons)."""
+    p2 = p["I2"] + p["m2"] * p["lc2"] ** 2
+    return np.array([p["I1"] + p["m1"] * p["lc1"] ** 2 + p["m2"] * p["l1"] ** 2 + p2, p2,
+                     p["m2"] * p["l1"] * p["lc2"], p["g"] * (p["m1"] * p["lc1"] + p["m2"] * p["l1"]),
+                     p["g"] * p["m2"] * p["lc2"]])
+
+
+def circle(centre, radius: float, omega: float, t: float):
+    """x_d, ẋ_d, ẍ_d of x_d(t) = centre + radius (cos ωt, sin ωt)."""
+    c, s = math.cos(omega * t), math.sin(omega * t)
+    return (centre + radius * np.array([c, s]), radius * omega * np.array([-s, c]),
+            -radius * omega ** 2 * np.array([c, s]))
+
+
+class AdaptiveJacobianTracking(Controller):
+    """Cheah's adaptive Jacobian tracking law (44)–(47) on a circle, θ_k = (L̂1, L̂2)."""
+
+    inputs = {"y": Port("[q1, q2, dq1, dq2, x, y] of the arm", size=6)}
+    outputs = {"u": Port("joint torques τ", size=2, unit="N.m"),
+               "e": Port("Δx = x − x_d", size=2, unit="m"),
+               "de": Port("Δẋ = ẋ − ẋ_d", size=2, unit="m/s"),
+               "x_d": Port("desired end point", size=2, unit="m"),
+               "s_x": Port("adaptive sliding vector ŝ_x (45)", size=2, unit="m/s"),
+               "theta_k": Port("kinematic estimates θ̂_k = (L̂1, L̂2) (46)", size=2, unit="m"),
+               "theta_d": Port("dynamic estimates θ̂_d (47)", size=5)}
+    parameters = {"centre": [1.2, 0.2], "radius": 0.3, "omega": 0.5,
+                  "theta_k0": [1.1, 0.9], "theta_d0": [1.5, 0.3, 0.45, 13.0, 4.5],
+                  "alpha": 5.0, "Kp": 100.0, "Kv": 20.0, "K": 20.0,
+                  "Lk": [0.5, 0.5], "Ld": [1.0, 1.0, 1.0, 10.0, 10.0],
+                  "tol": 1e-3, "track_by": None}
+    plain_run_evidence = True
+
+    @classmethod
+    def check_parameters(cls, params):
+        p = super().check_parameters(params)
+        th = _floats(p["theta_k0"], 2, "theta_k0")
+        if not np.all(th > 0):
+            raise ValueError(f"theta_k0 = {p['theta_k0']!r}: the estimated link lengths must be > 0")
+        c = _floats(p["centre"], 2, "centre")
+        r = float(p["radius"])
+        if not r >= 0:
+            raise ValueError(f"radius = {p['radius']!r}: must be ≥ 0")
+        d = float(np.hypot(*c))
+        lo, hi = abs(th[0] - th[1]), th[0] + th[1]
+        # the nearest and farthest points of the circle from the shoulder
+        for name, pt in (("the circle's nearest point", c * (1 - r / d) if d > 0 else c),
+                         ("the circle's farthest point", c * (1 + r / d) if d > 0 else c + [r, 0])):
+            _check_reach(th[0], th[1], pt, name)
+        if d <= r:
+            raise ValueError(f"centre = {list(c)}, radius = {r:g}: the circle goes round the shoulder, "
+                             "through the arm's singular folded posture")
+        _floats(p["omega"], 1, "omega")
+        _floats(p["theta_d0"], 5, "theta_d0")
+        for k, n in (("alpha", 1), ("Kp", 2), ("Kv", 2), ("K", 2), ("Lk", 2), ("Ld", 5), ("tol", 1)):
+            _positive(p, k, n)
+        if p["track_by"] is not None and not float(p["track_by"]) >= 0:
+            raise ValueError(f"track_by = {p['track_by']!r}: a time in s ≥ 0")
+        del lo, hi
+        return p
+
+    @classmethod
+    def check_notes(cls, params, plant=None):
+        th = _floats(params["theta_k0"], 2, "theta_k0")
+        note = _singular_start_note(th[0], th[1], _start_q(plant))
+        if note:
+            raise ValueError(note)
+        l1, l2 = _true_lengths(plant)
+        return [f"Cheah Theorem 3 (adaptive Jacobian tracking (44)–(47)): needs Ĵ(q, θ̂_k) non-singular on the "
+                f"way — θ̂_k(0) = ({th[0]:g}, {th[1]:g}) m, the plant's (l1, l2) = ({l1:g}, {l2:g}) m; no gain "
+                "condition beyond positive definite Kp, Kv, K, L_k, L_d, α > 0"]
+
+    def setup(self, context):
+        p = self.params
+        self.h = float(context.step)
+        self.c, self.r, self.w = _floats(p["centre"], 2, "centre"), float(p["radius"]), float(p["omega"])
+        self.thk = _floats(p["theta_k0"], 2, "theta_k0").copy()
+        self.thd = _floats(p["theta_d0"], 5, "theta_d0").copy()
+        self.alpha = float(p["alpha"])
+        self.Kp, self.Kv, self.K = (np.diag(_floats(p[k], 2, k)) for k in ("Kp", "Kv", "K"))
+        self.Lk, self.Ld = np.diag(_floats(p["Lk"], 2, "Lk")), np.diag(_floats(p["Ld"], 5, "Ld"))
+        self.x_prev = None
+
+    def step(self, t: float, inputs: dict[str, Any]) -> dict[str, Any]:
+        y = np.asarray(inputs["y"], dtype=float).ravel()
+        q, dq, x = y[:2], y[2:4], y[4:6]
+        thk, thd = self.thk.copy(), self.thd.copy()
+        Jh = jac(thk[0], thk[1], q)
+        if self.x_prev is None:
+            note = _singular_start_note(thk[0], thk[1], q)
+            if note:
+                raise ValueError(note)
+            xdot = Jh @ dq                         # no earlier sample: the estimate Ĵq̇
+        else:
+            xdot = (x - self.x_prev) / self.h      # the measured end point, differentiated
+        self.x_prev = x.copy()
+        xd, xd_dot, xd_dd = circle(self.c, self.r, self.w, t)
+        dx, ddx = x - xd, xdot - xd_dot
+        xr_dot = xd_dot - self.alpha * dx                            # (32)
+        xr_dd = xd_dd - self.alpha * ddx                             # (33)
+        Ji = np.linalg.inv(Jh)
+        qr_dot = Ji @ xr_dot                                         # (37)
+        Yk = kin_regressor(q, dq)
+        sx = Yk @ thk - xr_dot                                       # (45)
+        s = dq - qr_dot                                              # (39)
+        f = self.Kv @ ddx + self.Kp @ dx
+        thk_dot = self.Lk @ (Yk.T @ f)                               # (46)
+        # dĴ/dt = ∂Ĵ/∂q q̇ + Ĵ(q; θ̂̇_k)  (Ĵ is linear in θ̂_k)
+        s1, c1 = math.sin(q[0]), math.cos(q[0])
+        s12, c12 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
+        w12 = dq[0] + dq[1]
+        Jh_dot = np.array([[-thk[0] * c1 * dq[0] - thk[1] * c12 * w12, -thk[1] * c12 * w12],
+                           [-thk[0] * s1 * dq[0] - thk[1] * s12 * w12, -thk[1] * s12 * w12]]) \
+            + jac(thk_dot[0], thk_dot[1], q)
+        qr_dd = Ji @ (xr_dd - Jh_dot @ qr_dot)                       # (38)
+        Yd = dyn_regressor(q, dq, qr_dot, qr_dd)                     # (42)
+        tau = -Jh.T @ f - Jh.T @ (self.K @ sx) + Yd @ thd            # (44)
+        self.thk = thk + self.h * thk_dot
+        self.thd = thd - self.h * (self.Ld @ (Yd.T @ s))             # (47)
+        return {"u": tau, "e": dx, "de": ddx, "x_d": xd, "s_x": sx, "theta_k": thk, "theta_d": thd}
+
+    @classmethod
+    def energy(cls, run):
+        return None             # V of (49) needs the true M, θ_k, θ_d: no ledger claimed
+
+    @classmethod
+    def invariant(cls, run):
+        return None
+
+    @classmethod
+    def metrics(cls, run):
+        out = _reach_metrics(run, "e", float(run.param("tol", 1e-3)), run.param("track_by"),
+                             ("theta_k", "theta_d"), "‖x − x_d(t)‖ on the circle", "tracking")
+        ctrl = run.info.controllers[0]
+        de, e = run.column(ctrl, "de"), run.column(ctrl, "e")
+        if de is not None and "tracking" in out:
+            t = run.t
+            stop = float(t[-1])
+            period = 2 * math.pi / abs(float(run.param("omega", 0.5))) if float(run.param("omega", 0.5)) else stop
+            last = t >= stop - period
+            first = t <= t[0] + period
+            m = out["tracking"]
+            m["rms_error_first_period"] = float(np.sqrt((np.linalg.norm(e[first], axis=1) ** 2).mean()))
+            m["rms_error_last_period"] = float(np.sqrt((np.linalg.norm(e[last], axis=1) ** 2).mean()))
+            m["max_velocity_error_last_period"] = float(np.linalg.norm(de[last], axis=1).max())
+        return out
