@@ -95,18 +95,37 @@ def _floats(v: Any, n: int, name: str) -> np.ndarray:
     return a
 
 
-def _positive(p: Mapping[str, Any], name: str, n: int = 1, allow_zero: bool = False) -> np.ndarray:
+BIG = 1e9                 # gains, estimates and sizes beyond this are not a controller's
+
+
+def _positive(p: Mapping[str, Any], name: str, n: int = 1, allow_zero: bool = False,
+              lo: float = 1e-9, hi: float = BIG) -> np.ndarray:
+    """n numbers in (0 or lo, hi]: > 0 (≥ 0 with allow_zero), not below lo unless 0, ≤ hi."""
     a = _floats(p[name], n, name)
     if not np.all(a >= 0 if allow_zero else a > 0):
         raise ValueError(f"{name} = {p[name]!r}: must be {'≥' if allow_zero else '>'} 0")
+    if np.any((a != 0) & (a < lo)) or np.any(a > hi):
+        raise ValueError(f"{name} = {p[name]!r}: must lie between {lo:g} and {hi:g}")
     return a
 
 
-def _check_lengths(p) -> tuple[float, float]:
-    L1, L2 = float(p["L1"]), float(p["L2"])
-    if not (L1 > 0 and L2 > 0 and math.isfinite(L1) and math.isfinite(L2)):
-        raise ValueError(f"L1 = {p['L1']!r}, L2 = {p['L2']!r}: the estimated link lengths must be > 0")
-    return L1, L2
+def _bounded(p: Mapping[str, Any], name: str, n: int, hi: float = BIG) -> np.ndarray:
+    a = _floats(p[name], n, name)
+    if np.any(np.abs(a) > hi):
+        raise ValueError(f"{name} = {p[name]!r}: each value must lie within ±{hi:g}")
+    return a
+
+
+def _check_lengths(p, names=("L1", "L2")) -> tuple[float, float]:
+    if len(names) == 1:
+        L = _floats(p[names[0]], 2, names[0])
+        what = f"{names[0]} = {p[names[0]]!r}"
+    else:
+        L = np.array([_floats(p[k], 1, k)[0] for k in names])
+        what = f"{names[0]} = {p[names[0]]!r}, {names[1]} = {p[names[1]]!r}"
+    if not np.all((L >= 1e-6) & (L <= 1e6)):
+        raise ValueError(f"{what}: the estimated link lengths must be > 0 (between 1e-06 and 1e+06 m)")
+    return float(L[0]), float(L[1])
 
 
 def _check_reach(L1: float, L2: float, x, what: str) -> float:
@@ -127,7 +146,10 @@ def _check_reach(L1: float, L2: float, x, what: str) -> float:
 
 def _start_q(plant: Mapping[str, Any] | None) -> np.ndarray:
     start = dict((plant or {}).get("start") or {})
-    return np.array([float(start.get("q1", 0.0)), float(start.get("q2", 0.0))])
+    q = np.array([float(start.get("q1", 0.0)), float(start.get("q2", 0.0))])
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"the plant's start (q1, q2) = ({q[0]:g}, {q[1]:g}) rad is not finite")
+    return np.mod(q + math.pi, 2 * math.pi) - math.pi
 
 
 def _true_lengths(plant: Mapping[str, Any] | None) -> tuple[float, float]:
@@ -225,15 +247,16 @@ class ApproxJacobianSetpoint(Controller):
     def check_parameters(cls, params):
         p = super().check_parameters(params)
         L1, L2 = _check_lengths(p)
-        xd = _floats(p["x_d"], 2, "x_d")
+        xd = _bounded(p, "x_d", 2, 1e6)
         _check_reach(L1, L2, xd, "x_d")
         for k in ("kp", "bv", "alpha", "gamma", "tol"):
             _positive(p, k)
         _positive(p, "L_adapt", 2, allow_zero=True)
-        _floats(p["psi_hat0"], 2, "psi_hat0")
-        _positive(p, "L_err", 2, allow_zero=True)
+        _bounded(p, "psi_hat0", 2)
+        _positive(p, "L_err", 2, allow_zero=True, hi=1e6)
         for k in ("m1", "m2", "lc1", "lc2", "I1", "I2"):
-            _positive(p, k, allow_zero=k != "m1" and k != "m2")
+            _positive(p, k, allow_zero=k != "m1" and k != "m2", hi=1e6)
+        _positive(p, "check_margin", allow_zero=True, hi=math.pi)
         if p["settle_by"] is not None and not float(p["settle_by"]) >= 0:
             raise ValueError(f"settle_by = {p['settle_by']!r}: a time in s ≥ 0")
         return p
@@ -407,29 +430,23 @@ class AdaptiveJacobianTracking(Controller):
     @classmethod
     def check_parameters(cls, params):
         p = super().check_parameters(params)
-        th = _floats(p["theta_k0"], 2, "theta_k0")
-        if not np.all(th > 0):
-            raise ValueError(f"theta_k0 = {p['theta_k0']!r}: the estimated link lengths must be > 0")
-        c = _floats(p["centre"], 2, "centre")
-        r = float(p["radius"])
-        if not r >= 0:
-            raise ValueError(f"radius = {p['radius']!r}: must be ≥ 0")
+        th = np.array(_check_lengths(p, ("theta_k0",)))
+        c = _bounded(p, "centre", 2, 1e6)
+        r = float(_positive(p, "radius", allow_zero=True, hi=1e6)[0])
         d = float(np.hypot(*c))
-        lo, hi = abs(th[0] - th[1]), th[0] + th[1]
+        if d <= r or d < 1e-6:
+            raise ValueError(f"centre = [{c[0]:g}, {c[1]:g}], radius = {r:g}: the circle goes round (or through) "
+                             "the shoulder, through the arm's singular folded posture")
         # the nearest and farthest points of the circle from the shoulder
-        for name, pt in (("the circle's nearest point", c * (1 - r / d) if d > 0 else c),
-                         ("the circle's farthest point", c * (1 + r / d) if d > 0 else c + [r, 0])):
+        for name, pt in (("the circle's nearest point", c * (1 - r / d)),
+                         ("the circle's farthest point", c * (1 + r / d))):
             _check_reach(th[0], th[1], pt, name)
-        if d <= r:
-            raise ValueError(f"centre = {list(c)}, radius = {r:g}: the circle goes round the shoulder, "
-                             "through the arm's singular folded posture")
-        _floats(p["omega"], 1, "omega")
-        _floats(p["theta_d0"], 5, "theta_d0")
+        _bounded(p, "omega", 1, 1e3)
+        _bounded(p, "theta_d0", 5)
         for k, n in (("alpha", 1), ("Kp", 2), ("Kv", 2), ("K", 2), ("Lk", 2), ("Ld", 5), ("tol", 1)):
             _positive(p, k, n)
         if p["track_by"] is not None and not float(p["track_by"]) >= 0:
             raise ValueError(f"track_by = {p['track_by']!r}: a time in s ≥ 0")
-        del lo, hi
         return p
 
     @classmethod
