@@ -332,8 +332,23 @@ class ApproxJacobianSetpoint(Controller):
 
     @classmethod
     def metrics(cls, run):
-        return _reach_metrics(run, "e", float(run.param("tol", 1e-4)), run.param("settle_by"),
-                              "psi_hat", "‖x − x_d‖ to the set point", "reach")
+        out = _reach_metrics(run, "e", float(run.param("tol", 1e-4)), run.param("settle_by"),
+                             "psi_hat", "‖x − x_d‖ to the set point", "reach")
+        # Theorem 1's gain condition for this run's gains, from its recorded start (for sweeps)
+        plant, cols = run.info.plants[0] if run.info.plants else None, run.cols
+        q1, q2 = cols.get(f"{plant}.q1"), cols.get(f"{plant}.q2")
+        if q1 is not None and q2 is not None and len(q1):
+            params = {k: run.param(k, v) for k, v in cls.parameters.items()}
+            try:
+                r = setpoint_gain_condition(cls.check_parameters(params), _start_q(
+                    {"start": {"q1": float(q1[0]), "q2": float(q2[0])}}))
+            except (ValueError, TypeError) as exc:
+                run.notes.append(f"gain_condition: {exc}")
+            else:
+                out["gain_condition"] = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else
+                                             [float(x) for x in v] if isinstance(v, list) else float(v))
+                                         for k, v in r.items()}
+        return out
 
 
 def _reach_metrics(run, col: str, tol: float, by, est: str | tuple[str, ...], what: str,

@@ -121,6 +121,9 @@ def test_the_violating_variant_still_converges_but_slower(run):
     assert bad["verdict"] == "not reached"
     assert 1e-3 < bad["reach"]["final_error"] < 2e-2          # ~8 mm at 20 s, still shrinking
     assert bad["reach"]["final_error"] > 100 * good["reach"]["final_error"]
+    # run.json carries the condition too (a sweep over the gains shows it next to the verdict)
+    assert good["gain_condition"]["holds"] is True and bad["gain_condition"]["holds"] is False
+    assert bad["gain_condition"]["cond21"] is False and bad["gain_condition"]["abar"] == 20.0
 
 
 def test_metrics_undetermined_when_the_run_did_not_complete():
