@@ -131,7 +131,7 @@ def test_metrics_undetermined_when_the_run_did_not_complete():
     e = np.zeros((t.size, 2))
     cols = {"e": e, "psi_hat": np.zeros((t.size, 2))}
     params = {"tol": 1e-4, "settle_by": 15.0}
-    fake = SimpleNamespace(info=SimpleNamespace(controllers=["ctl"], stop_time=20.0), t=t, dt=0.001,
+    fake = SimpleNamespace(info=SimpleNamespace(controllers=["ctl"], plants=["arm"], stop_time=20.0), t=t, dt=0.001, cols={},
                            status="failed", notes=[], param=lambda k, d=None: params.get(k, d),
                            column=lambda comp, name: cols.get(name))
     m = ApproxJacobianSetpoint.metrics(fake)
