@@ -181,6 +181,34 @@ def test_default_check_notes_is_empty():
     assert Controller.check_notes({}, None) == []
 
 
+def test_check_prints_any_plugins_check_notes(tmp_path, capsys):
+    """The hook is generic: a user's plug-in gets its parameters and its plant's scenario values."""
+    (tmp_path / "noted.py").write_text(
+        "from cosim.controller import Controller, Port\n"
+        "class Noted(Controller):\n"
+        "    inputs = {'y': Port('q')}\n"
+        "    outputs = {'u': Port('tau')}\n"
+        "    parameters = {'k': 1.0}\n"
+        "    @classmethod\n"
+        "    def check_notes(cls, params, plant=None):\n"
+        "        if params['k'] > 5:\n"
+        "            raise ValueError('k too large for this plant')\n"
+        "        return [f\"k = {params['k']}, start {plant['start']}\"]\n"
+        "    def step(self, t, inputs):\n"
+        "        return {'u': -self.params['k'] * inputs['y']}\n")
+    (tmp_path / "s.toml").write_text(
+        "[simulation]\nstop_time = 0.1\nstep = 0.01\n"
+        "[[plant]]\nname = \"p\"\nfmu = \"arm2\"\nstart = { q1 = 0.5 }\n"
+        "[[controller]]\nname = \"c\"\nplugin = \"noted:Noted\"\nplant = \"p\"\nparameters = { k = 2.0 }\n"
+        "[[connection]]\nfrom = \"p.q1\"\nto = \"c.y\"\n"
+        "[[connection]]\nfrom = \"c.u\"\nto = \"p.tau1\"\n")
+    assert main(["check", str(tmp_path / "s.toml")]) == 0, capsys.readouterr().err
+    assert "      k = 2.0, start {'q1': 0.5}" in capsys.readouterr().out
+    assert main(["check", str(tmp_path / "s.toml"), "--set", "controller.c.parameters.k=9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "k too large for this plant" in err and "controller[c]" in err
+
+
 # ------------------------------------------------------------------ as processes
 
 @pytest.mark.parametrize("carrier", ["zenoh", "can"])
