@@ -221,13 +221,10 @@ def cmd_check(args) -> int:
 
 def _check_notes(plan, c, source) -> list[str]:
     """The plug-in's own `check_notes` for its parameters and its plant's scenario values."""
-    plant = next(({"parameters": dict(p.parameters), "start": dict(p.start)}
-                  for p in plan.plants if p.name == c.plant), None)
-    try:
-        return [str(line) for line in c.cls.check_notes(c.params, plant)]
-    except (ValueError, TypeError) as exc:
-        raise BadInput(f"{source}: controller[{c.name}].parameters: plug-in {c.plugin!r} rejects them "
-                       f"for plant {c.plant!r}: {exc}") from None
+    from .resolve import check_plant_notes
+    plant = next((p for p in plan.plants if p.name == c.plant), None)
+    return check_plant_notes(c.cls, c.params, plant, f"{source}: controller[{c.name}].parameters",
+                             c.plugin, c.plant)
 
 
 def cmd_sweep(args) -> int:

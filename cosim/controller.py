@@ -183,8 +183,9 @@ class Controller:
         """For `cosim check`: lines printed under this controller's line (e.g. a theorem's
         gain condition evaluated for `params`, the checked parameters). `plant`: the
         scenario's {"parameters": …, "start": …} of the controller's `plant` (None without
-        one) — what the check may know and the controller itself does not. Raise ValueError
-        for a combination that is bad input (`cosim check` then exits 2). Default: none."""
+        one) — what the check may know and the controller itself does not. Also called when
+        a scenario is resolved (orchestrate, sweep): raise ValueError for a combination that
+        is bad input (exit 2 at every command). Default: none."""
         return []
 
     @classmethod

@@ -40,6 +40,19 @@ class PlantPlan:
     builtin: str | None = None
 
 
+def check_plant_notes(cls: type[Controller], params: dict, plant: PlantPlan | None, where: str,
+                      plugin: str, plant_name: str | None) -> list[str]:
+    """The plug-in's `check_notes` for its parameters and its plant's scenario values (what
+    `cosim check` prints); a ValueError there is bad input, for every command."""
+    values = None if plant is None else {"parameters": dict(plant.parameters), "start": dict(plant.start)}
+    try:
+        return [str(line) for line in cls.check_notes(params, values)]
+    except (ValueError, TypeError) as exc:
+        raise BadInput(f"{where}: plug-in {plugin!r} rejects them for plant {plant_name!r}: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - the plug-in's own check failed
+        raise BadInput(f"{where}: plug-in {plugin!r}: check_notes failed: {type(exc).__name__}: {exc}") from None
+
+
 @dataclass
 class ControllerPlan:
     name: str
@@ -372,6 +385,7 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
             raise BadInput(f"{where}.parameters: plug-in {c.plugin!r} rejects them: {exc}") from None
         if c.plant is not None and c.plant not in by_plant:
             raise BadInput(f"{where}.plant = {c.plant!r}: no such plant" + did_you_mean(c.plant, by_plant))
+        check_plant_notes(cls, params, by_plant.get(c.plant), f"{where}.parameters", c.plugin, c.plant)
         period = step if c.period is None else clock.exact(c.period, f"{where}.period", False)
         if period % step:
             raise BadInput(f"{where}.period = {c.period!r}: must be a multiple of simulation.step")

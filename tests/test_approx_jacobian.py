@@ -177,6 +177,14 @@ def test_bad_input_is_one_line_and_exit_2(capsys, scenario, key, value, needle):
     assert needle in err and "controller[ctl].parameters" in err
 
 
+def test_orchestrate_rejects_a_singular_start_before_running(tmp_path, capsys):
+    code = main(["orchestrate", str(SCEN / "setpoint.toml"), "--out", str(tmp_path / "o"),
+                 "--set", "plant.arm.start.q2=0.0"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "singular at the start" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "o" / "results.parquet").exists()
+
+
 def test_default_check_notes_is_empty():
     assert Controller.check_notes({}, None) == []
 
