@@ -161,13 +161,13 @@ def _singular_start_note(L1, L2, q0) -> str | None:
     sv = np.linalg.svd(jac(L1, L2, q0), compute_uv=False)
     if sv[-1] < MIN_SIGMA:
         return (f"Ĵ is singular at the start q(0) = ({q0[0]:.4g}, {q0[1]:.4g}) rad with L1 = {L1:g}, "
-                f"L2 = {L2:g} (σ_min = {sv[-1]:.3g} < {MIN_SIGMA:g}): Ĵᵀk_p s(e) vanishes along a "
-                "direction; start the arm bent (sin q2 ≠ 0)")
+                f"L2 = {L2:g} (σ_min = {sv[-1]:.3g} < {MIN_SIGMA:g}): Ĵ loses rank there, so Ĵᵀ(·) "
+                "drops a task direction and Ĵ⁻¹ does not exist; start the arm bent (sin q2 ≠ 0)")
     return None
 
 
 # -- Theorem 1's gain condition --------------------------------------------------------------
-def setpoint_gain_condition(params: Mapping[str, Any], q0=None, x_now=None) -> dict:
+def setpoint_gain_condition(params: Mapping[str, Any], q0=None) -> dict:
     """Theorem 1's sufficient conditions for the parameters, over the elbow range between
     the start and the set point (± `check_margin`), with c̄ = 2 for the saturation:
 
@@ -191,12 +191,12 @@ def setpoint_gain_condition(params: Mapping[str, Any], q0=None, x_now=None) -> d
     inert = {k: float(params[k]) for k in ("m1", "m2", "lc1", "lc2", "I1", "I2")}
     inert["l1"] = L1
     sbar = gamma * math.sqrt(2.0)                      # max ‖s(e)‖
-    p = lam = c0 = vmax = 0.0
+    p = c0 = vmax = 0.0
     lam = math.inf
     for q2 in q2s:
         q = np.array([0.0, q2])                        # norms depend on q2 only
         Jh = jac(L1, L2, q)
-        dJ1 = np.array([[-dL[0] * math.sin(0.0), 0.0], [dL[0] * math.cos(0.0), 0.0]])
+        dJ1 = np.array([[0.0, 0.0], [dL[0], 0.0]])          # ∂J/∂l1 · ΔL1 at q1 = 0
         s12, c12 = math.sin(q2), math.cos(q2)
         dJ2 = np.array([[-s12, -s12], [c12, c12]]) * dL[1]
         # worst sign combination of the two length errors
