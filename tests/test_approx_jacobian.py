@@ -5,7 +5,8 @@ What is checked, and why the tolerances are what they are:
 
 * the law's pieces (no FMU): the kinematic regressor is J(q)q̇ = Y_k θ_k exactly (Property 4),
   the dynamic regressor reproduces M(q)a + C(q, q̇)v + g(q) of the arm2 plant's own matrices
-  (Property 3, to 1e-12), one step of (25)–(26) is the law and its Euler step;
+  (Property 3, to 1e-12), one step of (25)–(26) is the law and its Euler step; on the path
+  with true estimates, (44) is the exact inverse dynamics and (46), (47) stand still;
 * Theorem 1 (set point, lengths off by ±10 %, adaptive gravity): ‖x − x_d‖ ≤ 1e-4 m over
   [15 s, 20 s] — the scenario's verdict, re-evaluated here from results.parquet; ψ̂ ends at
   the plant's true gravity parameters (within 1e-2 N·m: the equilibrium of (26) needs
@@ -86,6 +87,31 @@ def test_one_step_of_the_setpoint_law():
     assert np.allclose(out["u"], -Jh.T @ (p["kp"] * s) - p["bv"] * dq + Z @ [12.0, 4.0], rtol=0, atol=1e-12)
     step = -0.001 * np.diag(p["L_adapt"]) @ Z.T @ (dq + p["alpha"] * Jh.T @ s)
     assert np.allclose(c.psi, np.array([12.0, 4.0]) + step, rtol=0, atol=1e-12)
+
+
+def test_tracking_law_on_the_path_with_true_estimates_is_the_inverse_dynamics():
+    """On the circle (x = x_d, ẋ = ẋ_d) with θ̂ = θ: Δx = Δẋ = ŝ_x = s = 0, the updates (46),
+    (47) stand still and (44) is τ = M q̈_d + C q̇_d + g, the exact inverse dynamics."""
+    p = AdaptiveJacobianTracking.check_parameters({"theta_k0": [1.0, 1.0], "theta_d0": list(THETA_D_TRUE)})
+    c = AdaptiveJacobianTracking(p)
+    c.setup(Context("c", 0.001, 0.0, 1))
+    xd = np.array(p["centre"]) + [p["radius"], 0.0]
+    xd_dot = np.array([0.0, p["radius"] * p["omega"]])
+    xd_dd = np.array([-p["radius"] * p["omega"] ** 2, 0.0])
+    q2 = math.acos((xd @ xd - 2.0) / 2.0)
+    q = np.array([math.atan2(xd[1], xd[0]) - math.atan2(math.sin(q2), 1.0 + math.cos(q2)), q2])
+    J = jac(1.0, 1.0, q)
+    dq = np.linalg.solve(J, xd_dot)
+    w = dq[0] + dq[1]
+    Jdot = np.array([[-math.cos(q[0]) * dq[0] - math.cos(q[0] + q[1]) * w, -math.cos(q[0] + q[1]) * w],
+                     [-math.sin(q[0]) * dq[0] - math.sin(q[0] + q[1]) * w, -math.sin(q[0] + q[1]) * w]])
+    ddq = np.linalg.solve(J, xd_dd - Jdot @ dq)
+    M, C, G = arm2_matrices(ARM2_DEFAULTS, q, dq)
+    out = c.step(0.0, {"y": np.r_[q, dq, xd]})
+    assert np.allclose(out["e"], 0, atol=1e-12) and np.allclose(out["s_x"], 0, atol=1e-12)
+    assert np.allclose(out["u"], M @ ddq + C @ dq + G, rtol=0, atol=1e-9)
+    assert np.allclose(c.thk, [1.0, 1.0], rtol=0, atol=1e-12)
+    assert np.allclose(c.thd, THETA_D_TRUE, rtol=0, atol=1e-12)
 
 
 # ------------------------------------------------------------------ Theorem 1: the set point
