@@ -223,6 +223,8 @@ def cmd_check(args) -> int:
         for c in plan.controllers:
             where = "process" if c.process else "in-process"
             print(f"  {c.name:10s} {c.plugin} ({where}) params {c.params}")
+            for line in _check_notes(plan, c, args.scenario):
+                print(f"      {line}")
     print("connections:")
     for l in plan.links:
         delay = "local" if l.local else (l.delay if l.delay is not None else 0)
@@ -237,6 +239,14 @@ def cmd_check(args) -> int:
         except ImportError:
             pass
     return 0
+
+
+def _check_notes(plan, c, source) -> list[str]:
+    """The plug-in's own `check_notes` for its parameters and its plant's scenario values."""
+    from .resolve import check_plant_notes
+    plant = next((p for p in plan.plants if p.name == c.plant), None)
+    return check_plant_notes(c.cls, c.params, plant, f"{source}: controller[{c.name}].parameters",
+                             c.plugin, c.plant)
 
 
 def cmd_sweep(args) -> int:
