@@ -491,15 +491,17 @@ class AgentsRun:
         b = float(info.scattering_b)
         total = mom.copy()
         flight = np.zeros_like(mom)
+        # waves travel controller → controller: even an undelayed one arrives a step later
+        delay = {id(e): max(float(e.delay), info.step) for e in info.edges}
         for e in info.edges:
             s = find_column(self.cols, info.controllers[e.src - 1], f"s_out_{e.dst}")
-            d = rows_of(e.delay, dt)
+            d = rows_of(delay[id(e)], dt)
             if s is None or d is None or not self.uniform:
                 self.notes.append("invariant: the in-flight waves need every step and s_out recorded")
                 flight = None
                 break
             flight = flight + dt * window_sums(s[:, 0], d, None)
-        sum_T = sum(float(e.delay) for e in info.edges)
+        sum_T = sum(delay.values())
         predicted = float(mom[0]) / (M + 0.5 * b * sum_T)
         out = {"quantity": "Σ m_i y_i + √(b/2) Σ_dir ∫_{t−T}^{t} s dτ (waves in flight)",
                "history": "zero (waves)", "predicted": predicted}

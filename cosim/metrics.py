@@ -445,7 +445,8 @@ def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None
                   status: str = "complete") -> dict:
     """Metrics of a plain [[controller]] run: each opted-in law's `energy` (the "lyapunov"
     section and energy.parquet) and `metrics`. One such controller: its sections at the top
-    level, as for [agents]; several: under "controllers" → name, ledger columns "<name>.L"."""
+    level, as for [agents]; several: under "controllers" → name, ledger columns "<name>.L", and
+a top-level verdict that is theirs when they agree ("mixed: …" when not)."""
     if not infos:
         return {}
     cols = as_columns(table)
@@ -463,4 +464,15 @@ def plain_metrics(table, infos: list[AgentsInfo], ledger_out: dict | None = None
         if notes:
             out["notes"] = notes
         per[info.controllers[0]] = out
-    return next(iter(per.values())) if len(per) == 1 else {"controllers": per}
+    if len(per) == 1:
+        return next(iter(per.values()))
+    out = {"controllers": per}
+    # the run's verdict: the controllers' when they agree (a sweep reads it), else "mixed"
+    said = {name: m["verdict"] for name, m in per.items() if m.get("verdict") is not None}
+    if said:
+        labels = sorted(set(said.values()))
+        out["verdict"] = labels[0] if len(labels) == 1 else "mixed: " + ", ".join(labels)
+        passes = [m["verdict_pass"] for m in per.values() if "verdict_pass" in m]
+        if passes:
+            out["verdict_pass"] = all(passes)
+    return out
