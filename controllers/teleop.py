@@ -215,7 +215,11 @@ class TeleopMaster(_Side):
         t = run.t
         led = cls.energy(run)
         L = led.total
-        D = s["D"]
+        # the plants' own joint damping (the arm parameters d1, d2 of this plug-in, repeated
+        # from the plants): ∫ d‖q̇‖² by the trapezoid rule, for both arms
+        dd = np.array([float(run.param("d1", 0.0)), float(run.param("d2", 0.0))])
+        pw = (s["dqm"] ** 2 + s["dqs"] ** 2) @ dd
+        D = s["D"] + np.concatenate([[0.0], np.cumsum(0.5 * (pw[1:] + pw[:-1]) * np.diff(t))])
         stop = float(run.info.stop_time) if run.info.stop_time is not None else float(t[-1])
         after = run.param("verdict_after", None)
         after = 0.5 * stop if after is None else float(after)

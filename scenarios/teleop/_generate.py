@@ -11,7 +11,7 @@ def scenario(name, title, coupling, delay, *, comment, stop=20.0, wall=None, ope
     slave_par = f'coupling = "{coupling}", b = 2.0, K = 50.0, B = 5.0, kp = 20.0, kd = 2.0'
     if wall is not None:
         slave_par += f", wall_x = {wall}, k_wall = 5000.0, b_wall = 50.0"
-    master_par = f'coupling = "{coupling}", b = 2.0, kp = 20.0, kd = 2.0, slave_plant = "slave", slave_controller = "slave_ctl"' + extra_master
+    master_par = f'coupling = "{coupling}", b = 2.0, kp = 20.0, kd = 2.0, slave_plant = "slave", slave_controller = "slave_ctl", d1 = 0.5, d2 = 0.5' + extra_master
     lossline = f"\nloss = {loss}" if loss else ""
     plot = ""
     if plots:
