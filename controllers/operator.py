@@ -70,14 +70,25 @@ class Operator(Controller):
         p = super().check_parameters(params)
         if p["mode"] not in ("force", "spring"):
             raise ValueError(f"mode = {p['mode']!r}: use \"force\" or \"spring\"")
-        if np.asarray(p["F0"], float).shape != (2,) or np.asarray(p["amplitude"], float).shape != (2,):
-            raise ValueError("F0 and amplitude are task-space vectors [x, y]")
-        if not float(p["k_h"]) >= 0 or not float(p["b_h"]) >= 0:
-            raise ValueError(f"k_h = {p['k_h']} and b_h = {p['b_h']} must be >= 0")
+        from .teleop import check_arm, num, vec2
+        vec2(p, "F0"), vec2(p, "amplitude")
+        for k in ("k_h", "b_h", "duration"):
+            num(p, k, 0.0)
+        num(p, "t0")
+        for k in ("hold", "gravity"):
+            if not isinstance(p[k], bool):
+                raise ValueError(f"{k} = {p[k]!r} must be true or false")
+        if p["hand0"] is not None:
+            vec2(p, "hand0")
         if p["path"] is not None:
-            a = np.asarray(p["path"], float)
-            if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or np.any(np.diff(a[:, 0]) <= 0):
-                raise ValueError("path = [[t, x, y], ...] with increasing t")
+            try:
+                a = np.asarray(p["path"], dtype=float)
+            except (TypeError, ValueError):
+                a = np.zeros((0, 0))
+            if (a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.isfinite(a).all()
+                    or np.any(np.diff(a[:, 0]) <= 0)):
+                raise ValueError("path must be [[t, x, y], ...] with finite numbers and increasing t")
+        check_arm(p)
         return p
 
     def setup(self, context):

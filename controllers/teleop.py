@@ -63,16 +63,55 @@ from .operator import arm2_tip
 COUPLINGS = ("wave", "matched", "naive")
 
 
+def num(p: dict, k: str, lo: float | None = None, strict: bool = False) -> float:
+    """p[k] as a finite float (≥ lo, or > lo when strict), else a ValueError naming it."""
+    v = p[k]
+    try:
+        if isinstance(v, bool):
+            raise TypeError
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{k} = {v!r} must be a number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{k} = {v!r} must be finite")
+    if lo is not None and (x <= lo if strict else x < lo):
+        raise ValueError(f"{k} = {x:g} must be {'>' if strict else '>='} {lo:g}")
+    return x
+
+
+def vec2(p: dict, k: str) -> np.ndarray:
+    """p[k] as a finite vector of 2 numbers, else a ValueError naming it."""
+    v = p[k]
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{k} = {v!r} must be a list of 2 numbers") from None
+    if a.shape != (2,) or not np.isfinite(a).all():
+        raise ValueError(f"{k} = {v!r} must be a list of 2 finite numbers")
+    return a
+
+
+def check_arm(p: dict) -> None:
+    for k in ("m1", "m2", "l1", "l2"):
+        num(p, k, 0.0, strict=True)
+    for k in ("lc1", "lc2", "I1", "I2", "g", "d1", "d2"):
+        num(p, k, 0.0)
+
+
 def _check_common(p: dict) -> None:
     if p["coupling"] not in COUPLINGS:
         raise ValueError(f"coupling = {p['coupling']!r}: use one of {', '.join(COUPLINGS)}")
-    if p["coupling"] != "naive" and not float(p["b"]) > 0:
-        raise ValueError(f"b = {p['b']}: the wave impedance must be > 0")
+    if p["coupling"] != "naive":
+        try:
+            num(p, "b", 0.0, strict=True)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (the wave impedance must be > 0)") from None
     for k in ("kp", "kd"):
-        if not float(p[k]) >= 0:
-            raise ValueError(f"{k} = {p[k]} must be >= 0")
-    if not float(p["tau_max"]) > 0:
-        raise ValueError(f"tau_max = {p['tau_max']} must be > 0")
+        num(p, k, 0.0)
+    num(p, "tau_max", 0.0, strict=True)
+    if not isinstance(p["gravity"], bool):
+        raise ValueError(f"gravity = {p['gravity']!r} must be true or false")
+    check_arm(p)
 
 
 def _wave_ports(coupling: str) -> int:
@@ -127,6 +166,14 @@ class TeleopMaster(_Side):
     def check_parameters(cls, params):
         p = super().check_parameters(params)
         _check_common(p)
+        for k in ("vmax", "growth_tol", "balance_tol"):
+            num(p, k, 0.0)
+        for k in ("verdict_after", "wall_after"):
+            if p[k] is not None:
+                num(p, k, 0.0)
+        for k in ("slave_plant", "slave_controller"):
+            if not isinstance(p[k], str):
+                raise ValueError(f"{k} = {p[k]!r} must be a component name")
         return p
 
     def setup(self, context):
@@ -308,14 +355,11 @@ class TeleopSlave(_Side):
         p = super().check_parameters(params)
         _check_common(p)
         for k in ("K", "B", "k_wall", "b_wall"):
-            if not float(p[k]) >= 0:
-                raise ValueError(f"{k} = {p[k]} must be >= 0")
-        q0 = np.asarray(p["q0"], float)
-        if q0.shape != (2,):
-            raise ValueError(f"q0 = {p['q0']} must be the slave's start posture [q1, q2]")
+            num(p, k, 0.0)
+        q0 = vec2(p, "q0")
         if p["wall_x"] is not None:
-            x0 = arm2_tip(p, q0)[0][0]
-            if x0 >= float(p["wall_x"]):
+            x0 = float(arm2_tip(p, q0)[0][0])
+            if x0 >= num(p, "wall_x"):
                 raise ValueError(f"wall_x = {p['wall_x']}: the slave's start posture q0 = {q0.tolist()} has its end "
                                  f"point at x = {x0:.4g} m, inside the wall (x >= wall_x); move the wall beyond "
                                  "x0 or start the slave outside it")
