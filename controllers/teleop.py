@@ -157,7 +157,7 @@ class TeleopMaster(_Side):
                "Ech": Port("energy into the channel through this end", unit="J")}
     parameters = {**_Side.parameters, "gravity": False,
                   # evidence: the peers, the verdict window and tolerances
-                  "slave_plant": "slave", "slave_controller": "slave_ctl",
+                  "slave_plant": "slave", "slave_controller": "slave_ctl", "operator": "operator",
                   "verdict_after": None, "vmax": 20.0, "growth_tol": 0.2, "balance_tol": 0.05,
                   "wall_after": None}
     plain_run_evidence = True
@@ -171,7 +171,7 @@ class TeleopMaster(_Side):
         for k in ("verdict_after", "wall_after"):
             if p[k] is not None:
                 num(p, k, 0.0)
-        for k in ("slave_plant", "slave_controller"):
+        for k in ("slave_plant", "slave_controller", "operator"):
             if not isinstance(p[k], str):
                 raise ValueError(f"{k} = {p[k]!r} must be a component name")
         return p
@@ -323,13 +323,8 @@ class TeleopMaster(_Side):
 
 
 def _operator_force(run):
-    """The operator's task-space force: the column F of the controller feeding tau_h (found by name)."""
-    for name in ("operator", "human", "op"):
-        a = run.column(name, "F")
-        if a is not None:
-            return a
-    name = run.param("operator", None)
-    return None if name is None else run.column(str(name), "F")
+    """The operator's task-space force: column F of the controller named by `operator`."""
+    return run.column(str(run.param("operator", "operator")), "F")
 
 
 class TeleopSlave(_Side):
