@@ -12,6 +12,11 @@ muscle_reaching    controllers.muscle_reaching:MuscleReaching  Tahara & Luo musc
 chain_reaching     controllers.chain_reaching:ChainReaching   hand drive of flexible_chain along a planned
                                                               reaching movement (docs/human_motion.md)
 pinching           controllers.pinching:Pinching              Tahara & Luo pinching with two fingers (60), (62), (63)
+approx_jacobian_setpoint  controllers.approx_jacobian:ApproxJacobianSetpoint  Cheah set-point control (25)–(26)
+adaptive_jacobian_tracking  controllers.approx_jacobian:AdaptiveJacobianTracking  Cheah tracking (44)–(47)
+operator           controllers.operator:Operator              scripted operator force on a master arm
+teleop_master      controllers.teleop:TeleopMaster            master side of bilateral teleoperation
+teleop_slave       controllers.teleop:TeleopSlave             slave side (wave, matched wave or naive)
 =================  =========================================  ===========================
 
 Every law reads its own plant's output on port ``y`` and the neighbours' (delayed) outputs
