@@ -332,8 +332,13 @@ def test_plain_runs_ask_only_the_laws_that_opt_in(tmp_path, arms):
         assert m["reach"]["x_d"] == [-0.2, 0.3]
         assert pq.read_table(tmp_path / "out" / "energy.parquet").column_names == ["time", "L", "kinetic", "spring"]
     else:
-        assert set(m) == {"controllers"} and set(m["controllers"]) == {"brain1", "brain2"}
+        assert set(m) == {"controllers", "verdict", "verdict_pass"}
+        assert set(m["controllers"]) == {"brain1", "brain2"}
         assert m["controllers"]["brain2"]["reach"]["x_d"] == [-0.3, 0.3]
+        # the run's verdict is the controllers' common one ("mixed: …" if they disagreed)
+        verdicts = sorted({c["verdict"] for c in m["controllers"].values()})
+        assert m["verdict"] == (verdicts[0] if len(verdicts) == 1 else "mixed: " + ", ".join(verdicts))
+        assert m["verdict_pass"] == all(c["verdict_pass"] for c in m["controllers"].values())
         cols = pq.read_table(tmp_path / "out" / "energy.parquet").column_names
         assert {"time", "brain1.L", "brain2.L", "brain2.spring"} <= set(cols)
 
