@@ -203,21 +203,62 @@ def _folder(out: str) -> Path:
     return out_dir
 
 
+class _Progress:
+    """On a terminal: runs done and not complete, with the elapsed time and an ETA."""
+
+    def __init__(self, total: int, what: str = "runs"):
+        self.bar = None
+        if not sys.stderr.isatty() or total < 2:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+        self.bar = Progress(TextColumn(f"[bold]{what}"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("{task.fields[failed]} not complete"), TimeElapsedColumn(),
+                            TextColumn("ETA"), TimeRemainingColumn(), transient=False)
+        self.task = self.bar.add_task(what, total=total, failed=0)
+        self.failed = 0
+        self.bar.start()
+
+    def __call__(self, result) -> None:
+        if self.bar is None:
+            return
+        rows = result[1] if isinstance(result, tuple) else [result]
+        self.failed += sum(1 for r in rows if r.get("status") != "complete")
+        self.bar.update(self.task, advance=1, failed=self.failed)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
 def _pool_map(fn, jobs: list, workers: int | None, executor: str = "pool") -> list:
-    """Run `fn` over `jobs` in order: a local process pool, or a Dask distributed scheduler
-    (`dask=ADDRESS`; plain `dask`: a LocalCluster on 127.0.0.1 for the sweep's duration)."""
-    if executor.startswith("dask"):
-        return _dask_map(fn, jobs, workers, executor.partition("=")[2] or None)
-    if executor != "pool":
-        raise BadInput(f"--executor {executor!r}: use pool or dask[=ADDRESS]")
-    workers = min(workers or os.cpu_count() or 1, max(1, len(jobs)))
-    if workers == 1:
-        return [fn(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fn, jobs))
+    """Run `fn` over `jobs`, results in the jobs' order: a local process pool, or a Dask
+    distributed scheduler (`dask=ADDRESS`; plain `dask`: a LocalCluster on 127.0.0.1 for the
+    sweep's duration). A terminal shows the progress."""
+    progress = _Progress(len(jobs), "grid points" if fn is _bisect else "runs")
+    try:
+        if executor.startswith("dask"):
+            return _dask_map(fn, jobs, workers, executor.partition("=")[2] or None, progress)
+        if executor != "pool":
+            raise BadInput(f"--executor {executor!r}: use pool or dask[=ADDRESS]")
+        workers = min(workers or os.cpu_count() or 1, max(1, len(jobs)))
+        if workers == 1:
+            out = []
+            for j in jobs:
+                out.append(fn(j))
+                progress(out[-1])
+            return out
+        from concurrent.futures import as_completed
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(fn, j) for j in jobs]
+            for f in as_completed(futures):
+                progress(f.result())
+            return [f.result() for f in futures]
+    finally:
+        progress.close()
 
 
-def _dask_map(fn, jobs: list, workers: int | None, address: str | None) -> list:
+def _dask_map(fn, jobs: list, workers: int | None, address: str | None, progress) -> list:
     try:
         from distributed import Client, LocalCluster
     except ImportError:
@@ -228,7 +269,11 @@ def _dask_map(fn, jobs: list, workers: int | None, address: str | None) -> list:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                    processes=True, host="127.0.0.1", dashboard_address=None)
         with Client(cluster if cluster is not None else address, timeout="30s") as client:
-            return client.gather(client.map(fn, jobs, pure=False))
+            from distributed import as_completed
+            futures = client.map(fn, jobs, pure=False)
+            for f in as_completed(futures):
+                progress(f.result())
+            return client.gather(futures)
     except OSError as exc:
         raise BadInput(f"--executor dask={address}: cannot reach the scheduler ({exc})") from None
     finally:
