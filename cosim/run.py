@@ -169,7 +169,8 @@ def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | 
 
 
 def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
-             progress: Callable[[int], None] | None = None, all_processes: bool = False) -> RunResult:
+             progress: Callable[[int], None] | None = None, all_processes: bool = False,
+             plots: bool = True) -> RunResult:
     place_controllers(plan, carrier, all_processes)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -251,7 +252,8 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
     (out_dir / "run.json").write_text(json.dumps(_jsonable(run), indent=2, default=str))
     if bad_input is not None:
         raise bad_input
-    _plots(plan, out_dir)
+    if plots:
+        _plots(plan, out_dir)
     return RunResult(res.status, out_dir, run)
 
 
@@ -307,10 +309,11 @@ def _plots(plan: Plan, out_dir: Path) -> None:
 
 
 def run_scenario(path: str | Path, out_dir: str | Path, overrides=(), carrier: str | None = None,
-                 progress: Callable[[int], None] | None = None, all_processes: bool = False) -> RunResult:
+                 progress: Callable[[int], None] | None = None, all_processes: bool = False,
+                 plots: bool = True) -> RunResult:
     """Load, resolve and run one scenario; the library entry point behind `cosim orchestrate`."""
     scenario, raw = load_scenario(path, list(overrides))
     if carrier is not None:
         scenario.network.carrier = carrier
     plan = resolve(scenario, path, raw)
-    return run_plan(plan, Path(out_dir), raw, scenario.network.carrier, progress, all_processes)
+    return run_plan(plan, Path(out_dir), raw, scenario.network.carrier, progress, all_processes, plots)

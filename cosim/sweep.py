@@ -115,7 +115,7 @@ def _one(job: tuple) -> dict:
         row["run"] = Path(out_dir).name
         return row
     try:
-        res = run_scenario(scenario, out_dir, overrides)
+        res = run_scenario(scenario, out_dir, overrides, plots=keep != "none")   # plots take time
         row = _row(res.run)
         _prune(Path(out_dir), res.status, keep)
     except BadInput as exc:
