@@ -139,6 +139,15 @@ class _Side(Controller):
         self.h = float(self.context.step) if self.context is not None else 1e-3
         self.Ech = 0.0
 
+    def _naive(self, w, q, dq):
+        """The naive exchange: a PD on the other side's delayed [q, q̇]; sends its own."""
+        if w is None:
+            chi = np.zeros(2)
+        else:
+            w = np.asarray(w, float).ravel()
+            chi = self.kp * (w[:2] - q) + self.kd * (w[2:] - dq)
+        return chi, np.concatenate([q, dq])
+
     def _clip(self, tau):
         m = float(self.params["tau_max"])
         return np.clip(tau, -m, m)
@@ -186,12 +195,7 @@ class TeleopMaster(_Side):
         tau_h = np.zeros(2) if th is None else np.asarray(th, float).ravel()
         w = inputs.get("w_in")
         if self.cpl == "naive":
-            if w is None:
-                chi = np.zeros(2)
-            else:
-                w = np.asarray(w, float).ravel()
-                chi = self.kp * (w[:2] - q) + self.kd * (w[2:] - dq)
-            w_out = np.concatenate([q, dq])
+            chi, w_out = self._naive(w, q, dq)
         else:
             s = np.zeros(2) if w is None else np.asarray(w, float).ravel()
             chi = self.sq * s - self.b * dq
@@ -379,12 +383,7 @@ class TeleopSlave(_Side):
         if self.xd is None:
             self.xd = q.copy()
         if self.cpl == "naive":
-            if w is None:
-                chi = np.zeros(2)
-            else:
-                w = np.asarray(w, float).ravel()
-                chi = self.kp * (w[:2] - q) + self.kd * (w[2:] - dq)
-            w_out = np.concatenate([q, dq])
+            chi, w_out = self._naive(w, q, dq)
         else:
             s = np.zeros(2) if w is None else np.asarray(w, float).ravel()
             e = self.xd - q
