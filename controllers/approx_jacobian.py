@@ -227,7 +227,20 @@ def setpoint_gain_condition(params: Mapping[str, Any], q0=None) -> dict:
     return res
 
 
-class ApproxJacobianSetpoint(Controller):
+class _ModelFreeLaw(Controller):
+    """Cheah's Lyapunov functions ((10), (49)) need the true M and J, which the controller
+    does not have: no energy ledger and no conserved quantity are claimed."""
+
+    @classmethod
+    def energy(cls, run):
+        return None
+
+    @classmethod
+    def invariant(cls, run):
+        return None
+
+
+class ApproxJacobianSetpoint(_ModelFreeLaw):
     """τ = −Ĵᵀk_p s(x − x_d) − b_v q̇ + Z(q)ψ̂,  ψ̂̇ = −L Zᵀ(q̇ + αĴᵀs)  (Cheah (25)–(26))."""
 
     inputs = {"y": Port("[q1, q2, dq1, dq2, x, y] of the arm", size=6)}
@@ -323,14 +336,6 @@ class ApproxJacobianSetpoint(Controller):
 
     # -- evidence ---------------------------------------------------------------------------
     @classmethod
-    def energy(cls, run):
-        return None             # V of (10) needs the true M and J: no ledger claimed
-
-    @classmethod
-    def invariant(cls, run):
-        return None
-
-    @classmethod
     def metrics(cls, run):
         out = _reach_metrics(run, "e", float(run.param("tol", 1e-4)), run.param("settle_by"),
                              "psi_hat", "‖x − x_d‖ to the set point", "reach")
@@ -424,7 +429,7 @@ def circle(centre, radius: float, omega: float, t: float):
             -radius * omega ** 2 * np.array([c, s]))
 
 
-class AdaptiveJacobianTracking(Controller):
+class AdaptiveJacobianTracking(_ModelFreeLaw):
     """Cheah's adaptive Jacobian tracking law (44)–(47) on a circle, θ_k = (L̂1, L̂2)."""
 
     inputs = {"y": Port("[q1, q2, dq1, dq2, x, y] of the arm", size=6)}
@@ -523,14 +528,6 @@ class AdaptiveJacobianTracking(Controller):
         self.thk = thk + self.h * thk_dot
         self.thd = thd - self.h * (self.Ld @ (Yd.T @ s))             # (47)
         return {"u": tau, "e": dx, "de": ddx, "x_d": xd, "s_x": sx, "theta_k": thk, "theta_d": thd}
-
-    @classmethod
-    def energy(cls, run):
-        return None             # V of (49) needs the true M, θ_k, θ_d: no ledger claimed
-
-    @classmethod
-    def invariant(cls, run):
-        return None
 
     @classmethod
     def metrics(cls, run):

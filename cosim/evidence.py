@@ -362,8 +362,6 @@ class AgentsRun:
         y = self.signal(self.info.integrator.output) if m is not None else None
         if y is None:
             return None
-        if np.all(m == 1.0):        # (keeps ½ Σ θ² bit for bit where m = 1)
-            return 0.5 * (y[:, :, 0] ** 2).sum(axis=0)
         return 0.5 * (m[:, None] * y[:, :, 0] ** 2).sum(axis=0)
 
     def coupled_masses(self) -> np.ndarray | None:

@@ -225,7 +225,7 @@ def _undetermined(detail: dict, reason: str) -> dict:
 
 
 def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "complete",
-            reached: float | None = None) -> dict:
+            reached: float | None = None, run: AgentsRun | None = None) -> dict:
     """Classify the run over its window [after, stop_time]; `spec` is the [verdict]
     section (dict or model) or None.
 
@@ -234,7 +234,7 @@ def verdict(cols, info, lyap: np.ndarray | None, spec=None, status: str = "compl
     whose records do not reach into the window, has not shown what a verdict claims: its
     verdict is "undetermined" with the reason, never a pass."""
     spec = spec if spec is not None else info.verdict
-    run = AgentsRun(cols, info)
+    run = run if run is not None else AgentsRun(cols, info)
     rule = _law(info).verdict_rule(run)
     t, dt = run.t, run.dt
     stop = float(info.stop_time) if info.stop_time is not None else float(t[-1])
@@ -405,7 +405,7 @@ def compute_metrics(table, info: AgentsInfo | None, status: str = "complete",
     inv = law.invariant(run)
     if inv is not None:
         out["invariant"] = {k: v for k, v in inv.items() if not k.startswith("_")}
-    v = verdict(cols, info, lyap_series, status=status, reached=reached)
+    v = verdict(cols, info, lyap_series, status=status, reached=reached, run=run)
     out["verdict"] = v.get("verdict")
     out["verdict_detail"] = v
     if v.get("expect") is not None:

@@ -107,8 +107,7 @@ def _prune(out_dir: Path, status: str, keep: str) -> None:
 
 
 def _one(job: tuple) -> dict:
-    index, scenario, overrides, out_dir, *opts = job
-    resume, keep = (list(opts) + [False, "results"][len(opts):])[:2]
+    index, scenario, overrides, out_dir, resume, keep = job
     from .run import run_scenario
     row = _resumable(scenario, overrides, Path(out_dir)) if resume else None
     if row is not None:
@@ -345,7 +344,8 @@ def _bisect(job: tuple) -> tuple[dict, list[dict]]:
 
     def verdict(k: int) -> str:
         assignment = f"{key}={value(k)!r}"
-        row = _one((len(rows), scenario, list(sets) + at + [assignment], str(Path(folder) / f"{len(rows):03d}")))
+        row = _one((len(rows), scenario, list(sets) + at + [assignment],
+                    str(Path(folder) / f"{len(rows):03d}"), False, "results"))
         _label(at + [assignment], row)
         rows.append(row)
         if row["status"] == "bad input":
