@@ -449,15 +449,14 @@ class AgentsRun:
                               "delays and the coupled outputs; left out")
             return Ledger(function + " without in-flight terms", {"storage": base})
         terms = {"storage": base}
+        power = (y ** 2).sum(axis=2)                     # ‖y_i‖² per agent and row
         for e in self.info.edges:
-            a = (y[e.src - 1] ** 2).sum(axis=1)
-            d = rows_of(e.delay, self.dt)
-            if d is None:
+            flight = self.in_flight(power, e)
+            if flight is None:
                 self.notes.append(f"lyapunov: delay {e.delay} of edge {e.src}->{e.dst} is not a "
                                   "multiple of the recorded step; in-flight term left out")
                 continue
-            ext = a[0] if self.info.initial_history == "hold_initial" else None
-            terms[f"in flight {e.src}->{e.dst}"] = gain * e.weight * self.dt * window_sums(a, d, ext)
+            terms[f"in flight {e.src}->{e.dst}"] = gain * e.weight * flight
         return Ledger(function, terms)
 
     def first_delivery_time(self) -> float:
