@@ -41,6 +41,22 @@ def out(x: np.ndarray) -> Any:
     return float(x[0]) if x.size == 1 else x
 
 
+def nbr_sum(terms: np.ndarray) -> Any:
+    """Σ_k terms[k] over the neighbour entries, in slot order, from 0.0: one rounding per
+    addition. numpy's sum and dot regroup terms (pairwise, blocked), so a law that used them
+    could not be reproduced bit for bit by the compiled loop or a batch step; this order can.
+    terms: shape (n,) gives a float, (n, d) a vector of d."""
+    if terms.ndim == 1:
+        acc = 0.0
+        for x in terms.tolist():
+            acc += x
+        return acc
+    acc = np.zeros(terms.shape[1])
+    for row in terms:
+        acc += row
+    return acc
+
+
 def edge_key(source: str, meta: Mapping[str, Any] | None) -> Any:
     """The key of a neighbour entry for per-edge state: the (src, dst) edge if known."""
     if meta and meta.get("edge") is not None:

@@ -47,7 +47,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import json_float
 
-from ._common import out, vec
+from ._common import nbr_sum, out, vec
 
 ARM2_DEFAULTS = {"m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
                  "I1": 1.0 / 12.0, "I2": 1.0 / 12.0, "g": 9.81, "d1": 0.0, "d2": 0.0}
@@ -190,7 +190,7 @@ class DelayedTracking(Controller):
             d = r.size
             rj = vals[:, d:] + lam * vals[:, :d]
             w = np.asarray(nbr.weights, dtype=float)
-            tbar = self.K * (w[:, None] * (rj - r[None, :])).sum(axis=0)
+            tbar = self.K * nbr_sum(w[:, None] * (rj - r[None, :]))
         if self.arm:
             p = self.arm_p
             M, C, G = arm2_matrices(p, q, dq)

@@ -23,7 +23,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import VerdictRule
 
-from ._common import StaticChi, out, solve_scattering, vec
+from ._common import StaticChi, nbr_sum, out, solve_scattering, vec
 
 
 class Kuramoto(Controller):
@@ -67,13 +67,13 @@ class Kuramoto(Controller):
         if isinstance(th, float):
             if nbr is None or not len(nbr):
                 return {"u": 0.0}
-            return {"u": self._gain(len(nbr)) * float(np.dot(nbr.weights, np.sin(nbr.values - th)))}
+            return {"u": self._gain(len(nbr)) * nbr_sum(nbr.weights * np.sin(nbr.values - th))}
         th = vec(th)
         u = np.zeros_like(th)
         if nbr is not None and len(nbr):
             vals = np.asarray(nbr.values, dtype=float).reshape(len(nbr), -1)
             w = np.asarray(nbr.weights, dtype=float)
-            u = self._gain(len(nbr)) * (w[:, None] * np.sin(vals - th[None, :])).sum(axis=0)
+            u = self._gain(len(nbr)) * nbr_sum(w[:, None] * np.sin(vals - th[None, :]))
         return {"u": out(u)}
 
     def reconstruct(self, t, s_in, y_own, b, weight=1.0, meta=None, source=None):

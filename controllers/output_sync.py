@@ -26,7 +26,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import Ledger, VerdictRule
 
-from ._common import GainSchedule, out, vec
+from ._common import GainSchedule, nbr_sum, out, vec
 
 
 class OutputSync(Controller):
@@ -58,13 +58,13 @@ class OutputSync(Controller):
         if isinstance(y, float):                  # scalar outputs: the common, fast case
             if nbr is None or not len(nbr):
                 return {"u": 0.0}
-            return {"u": self.K(t) * float(np.dot(nbr.weights, self.sigma * nbr.values - y))}
+            return {"u": self.K(t) * nbr_sum(nbr.weights * (self.sigma * nbr.values - y))}
         y = vec(y)
         u = np.zeros_like(y)
         if nbr is not None and len(nbr):
             vals = np.asarray(nbr.values, dtype=float).reshape(len(nbr), -1)
             w = np.asarray(nbr.weights, dtype=float)
-            u = self.K(t) * (w[:, None] * (self.sigma * vals - y[None, :])).sum(axis=0)
+            u = self.K(t) * nbr_sum(w[:, None] * (self.sigma * vals - y[None, :]))
         return {"u": out(u)}
 
     # -- evidence (cosim.evidence) ----------------------------------------------------------

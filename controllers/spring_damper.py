@@ -25,7 +25,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import Ledger
 
-from ._common import out, vec
+from ._common import nbr_sum, out, vec
 
 
 class SpringDamper(Controller):
@@ -76,5 +76,5 @@ class SpringDamper(Controller):
         if nbr is not None and len(nbr):
             vals = np.asarray(nbr.values, dtype=float).reshape(len(nbr), -1)
             w = np.asarray(nbr.weights, dtype=float)[:, None]
-            u = (w * (self.K * (vals[:, :d] - x) + self.B * (vals[:, d:] - v))).sum(axis=0)
+            u = nbr_sum(w * (self.K * (vals[:, :d] - x) + self.B * (vals[:, d:] - v)))
         return {"u": out(u)}
