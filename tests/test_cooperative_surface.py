@@ -10,6 +10,7 @@ against RC-17, and the variant with a 2 ms sensor delay.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +122,83 @@ def test_over_zenoh_and_can_identical_to_inproc(tmp_path):
     assert tables["inproc"].num_rows == 301
     assert tables["zenoh"].equals(tables["inproc"])
     assert tables["can"].equals(tables["inproc"])
+
+
+def _eF_term_alone(c, theta0, horizon=5.0):
+    """θ̂ under the e_F term of (40) alone, θ̂̇ = −c κ̂ λ Ēᵀ𝒫 ē_F as the plug-in computes it
+    (its gradient term subtracted: s = 0, the state Theorem 1 reaches), along the motion the
+    references ask for: tip on the true surface with χ̇ = P χ̇_d, λ = λ_d, F = J λ (15)–(17).
+    Returns t, χ2, χ̇2, λ, θ̂ (2, n) and ‖e_F‖ on a 1 ms grid over [1, horizon] s."""
+    from types import SimpleNamespace
+
+    from scipy.integrate import solve_ivp
+
+    from cosim.controllers.cooperative import SURFACE, NACooperative
+
+    law = NACooperative({"arm": 1, "c": c, "theta0": list(theta0)})
+    law.setup(SimpleNamespace(step=1e-3))
+    a, x0 = float(SURFACE["a"]), float(SURFACE["x0"])
+
+    def motion(t, chi2):
+        n = np.array([2 * a * (chi2 - x0), 1.0])
+        J = n / np.linalg.norm(n)
+        v = law.ref.chi_rate(t)
+        return v - J * (J @ v), J * law.ref.lam(t)             # P χ̇_d, F = J λ_d
+
+    def adaptation(t, z):
+        dchi, F = motion(t, z[0])
+        lam, P = law.measurements(t, np.array([z[0], 0.0, 0.0]), np.array([*dchi, 0.0]), F)[:2]
+        m = {"chi2": z[0], "lam": lam, "F": tuple(F), "P0": tuple(P[0]), "dchi": tuple(dchi),
+             "sx": (0.0, 0.0, 0.0), "s_lam": 0.0}
+        Jh, _, eF, s, _, dtheta, _ = law._adaptation(z[1:], 0.0, m)
+        grad = Jh[1] * lam * s[0]                                # κ̂ λ Ēᵀs, Ē = [(2χ2, −2); 0]
+        return dchi, eF, (dtheta[0] - grad * 2 * z[0], dtheta[1] + 2 * grad)
+
+    def rhs(t, z):
+        dchi, _, dtheta = adaptation(t, z)
+        return [dchi[0], *dtheta]
+
+    sol = solve_ivp(rhs, (0.0, horizon),
+                    [0.0, *theta0], method="LSODA", rtol=1e-10, atol=1e-12, max_step=1e-3, dense_output=True)
+    assert sol.success, sol.message
+    t = np.arange(1000, int(round(horizon * 1000)) + 1) * 1e-3
+    z = sol.sol(t)
+    rows = [adaptation(tk, z[:, k]) for k, tk in enumerate(t)]
+    dchi2 = np.array([r[0][0] for r in rows])
+    eF = np.array([math.hypot(*r[1]) for r in rows])
+    lam = np.array([law.ref.lam(tk) for tk in t])
+    return t, z[0], dchi2, lam, z[1:], eF
+
+
+def test_eF_floor_is_the_lag_of_the_adaptation_law():
+    """Why ‖e_F‖ plateaus at ~1e-2 (RC-17 asks 1e-3; docs/cooperative.md, Review): on the
+    parabola the true slope 2a(χ2 − x0) is affine in χ2, so with θ̃1 = â − a ≠ 0 the estimated
+    slope goes wrong at the rate 2 χ̇2 θ̃1 while the tip moves, and the e_F term of (40) pulls it
+    back at the rate k = c λ² κ⁴ ‖Ē‖². Its quasi-steady lag is
+    ‖e_F‖ ≈ 2 |χ̇2| |θ̃1| / (c |λ| κ² ‖Ē‖²): nonzero until θ̃ → 0, whatever the plant does.
+    Measured with the plug-in's own (40) along the ideal motion: max ‖e_F‖ over [3, 5] s
+    1.72e-2 at c = 2.5 (the formula 1.72e-2), one tenth of it at c = 25, and round-off with
+    θ̂(0) = θ. The formula is the first term in 1/(k T) (k ≈ 10³ 1/s at c = 2.5, motion period
+    T = 2 s), so it misses by ∝ 1/c: measured 0.27 % of the peak at c = 2.5, 0.027 % at c = 25;
+    bound 0.025/c (1 %, 0.1 %). Dropping κ̂ from (40) misses by 16 %, flipping the sign of its e_F term
+    makes e_F grow."""
+    from cosim.controllers.cooperative import SURFACE
+
+    a, x0 = float(SURFACE["a"]), float(SURFACE["x0"])
+    peaks = {}
+    for c in (2.5, 25.0):
+        t, chi2, dchi2, lam, theta, eF = _eF_term_alone(c, (0.2, 0.004))
+        w = t >= 3.0
+        kappa2 = 1.0 / (1.0 + (2 * a * (chi2 - x0)) ** 2)
+        lag = 2 * np.abs(dchi2 * (theta[0] - a)) / (c * np.abs(lam) * kappa2 * (4 * chi2 ** 2 + 4))
+        peaks[c] = eF[w].max()
+        miss = np.abs(eF - lag)[w].max() / lag[w].max()
+        assert miss < 2.5e-2 / c, (c, miss)                          # measured 2.7e-3, 2.7e-4
+        assert np.abs(theta[0] - a).min() > 1.5                      # θ̃ stays: â ≤ 0.5 against a = 2
+    assert 1e-2 < peaks[2.5] < 2e-2                                 # 10–20× the RC-17 bound 1e-3
+    assert abs(peaks[25.0] / peaks[2.5] - 0.1) < 0.002
+    *_, eF_true = _eF_term_alone(2.5, (a, a * x0), horizon=2.0)
+    assert eF_true.max() < 1e-9
 
 
 @pytest.fixture(scope="module")
