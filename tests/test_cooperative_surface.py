@@ -1,10 +1,10 @@
 """Namvar & Aghili's cooperative force-motion law (plug-in na_cooperative) on the plant
 dual_arm_surface: scenarios/namvar_aghili/surface_push.toml (RC-17).
 
-Default suite (about 20 s of CPU): bad input at `cosim check`; the first second in-process —
+Default suite (about 25 s of CPU): bad input at `cosim check`; the first second in-process —
 constraint drift, the force loop solved within the step, the errors of Theorem 1 falling, the
 two decentralized estimators agreeing bit for bit; 0.3 s identical in-process, over Zenoh and
-over CAN with one process per arm. Slow (`-m slow`, a few minutes each): the whole 15 s run
+over CAN with one process per arm; the e_F floor of (40) along the ideal motion (closed form). Slow (`-m slow`, a few minutes each): the whole 15 s run
 against RC-17, and the variant with a 2 ms sensor delay.
 """
 
@@ -124,11 +124,12 @@ def test_over_zenoh_and_can_identical_to_inproc(tmp_path):
     assert tables["can"].equals(tables["inproc"])
 
 
-def _eF_term_alone(c, theta0, horizon=5.0):
+def _eF_term_alone(c, theta0, horizon=5.0, record_from=1.0, max_step=1e-3):
     """θ̂ under the e_F term of (40) alone, θ̂̇ = −c κ̂ λ Ēᵀ𝒫 ē_F as the plug-in computes it
     (its gradient term subtracted: s = 0, the state Theorem 1 reaches), along the motion the
     references ask for: tip on the true surface with χ̇ = P χ̇_d, λ = λ_d, F = J λ (15)–(17).
-    Returns t, χ2, χ̇2, λ, θ̂ (2, n) and ‖e_F‖ on a 1 ms grid over [1, horizon] s."""
+    Returns t, χ2, χ̇2, λ, θ̂ (2, n) and ‖e_F‖ on a 1 ms grid over [record_from, horizon] s.
+    LSODA (stiff: the e_F term has the rate ~10³ 1/s); max_step = 0.01 serves long horizons."""
     from types import SimpleNamespace
 
     from scipy.integrate import solve_ivp
@@ -159,9 +160,9 @@ def _eF_term_alone(c, theta0, horizon=5.0):
         return [dchi[0], *dtheta]
 
     sol = solve_ivp(rhs, (0.0, horizon),
-                    [0.0, *theta0], method="LSODA", rtol=1e-10, atol=1e-12, max_step=1e-3, dense_output=True)
+                    [0.0, *theta0], method="LSODA", rtol=1e-10, atol=1e-12, max_step=max_step, dense_output=True)
     assert sol.success, sol.message
-    t = np.arange(1000, int(round(horizon * 1000)) + 1) * 1e-3
+    t = np.arange(int(round(record_from * 1000)), int(round(horizon * 1000)) + 1) * 1e-3
     z = sol.sol(t)
     rows = [adaptation(tk, z[:, k]) for k, tk in enumerate(t)]
     dchi2 = np.array([r[0][0] for r in rows])
