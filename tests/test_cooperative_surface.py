@@ -233,7 +233,8 @@ def test_rc17_measured_envelope(full_run):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="RC-17 is not reproduced at h = 1 ms: the errors burst each "
-                                      "time the tip crosses the apex region (docs/cooperative.md)")
+                                      "time the tip crosses the apex region, and e_F has the floor "
+                                      "~1e-2 of (40) at c = 2.5 even unsampled (docs/cooperative.md)")
 def test_rc17_claims(full_run):
     """RC-17 after 10 s ([A] thresholds): |η̃| < 0.1°, ‖P χ̃̇‖ < 1e-3 m/s, |λ − λ_d| < 0.1 N,
     ‖e_F‖, ‖e_χ‖ < 1e-3, and u → 0. Strict xfail: passing would mean the claim is reproduced."""
