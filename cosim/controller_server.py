@@ -28,11 +28,13 @@ import threading
 import time
 from typing import Sequence
 
+import numpy as np
+
 from .carriers.base import ControllerCarrier
 from .controller import Context, load_controller_class
 from .errors import CosimError, RunFailure, traceback_text
 from .protocol import MASTER_ID, VERSION, Kind, Message, OutputLayout, Timeouts, newer, same
-from .runtime import ControllerRuntime, Slot
+from .runtime import ControllerRuntime, Delivery, Slot
 from .supervise import (EXIT_CLAIMED, EXIT_FAILED, EXIT_NO_MASTER, EXIT_OK, EXIT_ORPHANED, POLL,
                         parent_alive)
 
@@ -138,16 +140,83 @@ def _build_runtime(config: dict, plugin_path: Sequence[str] = ()) -> ControllerR
                              config.get("sizes") or {})
 
 
+class MemberFailed(Exception):
+    """A controller of a process group failed: `member` names it, `error` is its exception."""
+
+    def __init__(self, member: str, error: BaseException):
+        super().__init__(str(error))
+        self.member = member
+        self.error = error
+
+
+class GroupRuntime:
+    """The controllers of one process group, stepped one after another in one process.
+
+    A TICK's slots are the members' slots concatenated (in CONFIG order), the OUTPUT their
+    outputs concatenated; each member is the very ControllerRuntime a process of its own (or
+    the in-process host) would build, so the results do not depend on the grouping. A
+    member's fault is raised as MemberFailed naming it."""
+
+    def __init__(self, config: dict, plugin_path: Sequence[str] = ()):
+        self.members: list[tuple[str, ControllerRuntime | None, OutputLayout, int, int]] = []
+        self.total = 0
+        s0 = 0
+        for m in config["group"]:
+            name = m["name"]
+            layout = OutputLayout(m["outputs"])
+            ns = len(m["slot_sizes"])
+            try:
+                rt = _build_runtime({**m, "plugin_path": config.get("plugin_path", ())}, plugin_path)
+            except Exception as exc:  # noqa: BLE001 - a plug-in that does not load
+                raise MemberFailed(name, exc) from exc
+            self.members.append((name, rt, layout, s0, s0 + ns))
+            s0 += ns
+            self.total += layout.total
+        self.out_ports = {f"{name}.{p}": port for name, rt, *_ in self.members
+                          for p, port in rt.out_ports.items()}
+
+    def setup(self) -> None:
+        for name, rt, *_ in self.members:
+            try:
+                rt.setup()
+            except Exception as exc:  # noqa: BLE001
+                raise MemberFailed(name, exc) from exc
+
+    def step_flat(self, t: float, delivery) -> np.ndarray:
+        out = np.empty(self.total)
+        o = 0
+        values, active = delivery.values, delivery.active
+        for name, rt, layout, a, b in self.members:
+            try:
+                vec = layout.flatten(rt.step(t, Delivery(values=values[a:b], active=active[a:b])))
+            except Exception as exc:  # noqa: BLE001
+                raise MemberFailed(name, exc) from exc
+            out[o:o + layout.total] = vec
+            o += layout.total
+        return out
+
+    def teardown(self) -> None:
+        for _, rt, *_ in self.members:
+            rt.teardown()                  # never raises (ControllerRuntime.teardown)
+
+
+def _single(runtime: ControllerRuntime, layout: OutputLayout):
+    """The step of a process that serves one controller: its outputs as one flat vector."""
+    def step_flat(t: float, delivery) -> np.ndarray:
+        return layout.flatten(runtime.step(t, delivery))
+    return step_flat
+
+
 class _TickServer:
     """Checks and serves the master's messages after the handshake.
 
     `handle(msg)` returns True for STOP (the caller tears down and answers DONE). Carriers
     with a receive thread call it right there (no hand-over to another thread per tick)."""
 
-    def __init__(self, carrier, runtime, layout, name, session, failed, dog):
+    def __init__(self, carrier, runtime, step_flat, name, session, failed, dog):
         self.carrier = carrier
         self.runtime = runtime
-        self.layout = layout
+        self.step_flat = step_flat
         self.name = name
         self.session = session
         self.failed = failed
@@ -190,10 +259,11 @@ class _TickServer:
             c.send_error(msg.seq, {"message": f"controller {name!r} failed earlier", "component": name})
             return
         try:
-            out = self.runtime.step(msg.t, msg.delivery)
-            vec = self.layout.flatten(out)
+            vec = self.step_flat(msg.t, msg.delivery)
         except Exception as exc:  # noqa: BLE001 - RunFailure or a layout mismatch
             self.failed = True
+            if isinstance(exc, MemberFailed):      # a controller of a group: name that one
+                name, exc = exc.member, exc.error
             info = _failure_info(exc, name)
             if not isinstance(exc, RunFailure):
                 info["message"] = (f"controller {name!r} at t = {msg.t:g} s: its outputs do not "
@@ -265,21 +335,27 @@ def serve_controller(carrier: ControllerCarrier, run_id: str, name: str, *,
         dog.idle = idle_timeout if idle_timeout is not None else timeouts.idle
         carrier.configure(config)
         failed = False
-        layout = None
+        step_flat = None
         try:
-            runtime = _build_runtime(config, plugin_path)
-            layout = OutputLayout(config["outputs"])
+            if "group" in config:
+                runtime = GroupRuntime(config, plugin_path)
+                step_flat = runtime.step_flat
+            else:
+                runtime = _build_runtime(config, plugin_path)
+                step_flat = _single(runtime, OutputLayout(config["outputs"]))
             runtime.setup()
         except (CosimError, Exception) as exc:  # noqa: BLE001 - reported to the orchestrator
             runtime = None
             failed = True
-            carrier.send_error(0, _failure_info(exc, name))
+            who = name
+            if isinstance(exc, MemberFailed):
+                who, exc = exc.member, exc.error
+            carrier.send_error(0, _failure_info(exc, who))
         else:
             carrier.send_ready({"pid": os.getpid(), "outputs": [[p, port.size] for p, port in
                                                                 runtime.out_ports.items()]})
         # ---- ticks -------------------------------------------------------------------------
-        server = _TickServer(carrier, runtime, layout if runtime is not None else None, name,
-                             session, failed, dog)
+        server = _TickServer(carrier, runtime, step_flat, name, session, failed, dog)
         inline = getattr(carrier, "set_tick_handler", None)
         if inline is not None:
             inline(server.handle)            # ticks are served on the carrier's receive thread

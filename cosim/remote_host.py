@@ -100,6 +100,7 @@ class RemoteControllers:
         self.hosts: list[RemoteHost] = []
         self._by_name: dict[str, RemoteHost] = {}
         self._by_sender: dict[int, RemoteHost] = {}
+        self._controllers: set[str] = set()          # every controller added, grouped or not
         self._opened = False
         self._closed = False
         self._lock = threading.Lock()
@@ -187,35 +188,77 @@ class RemoteControllers:
 
         `outputs` (port → size, in order) is the output layout incl. ports that slot
         transforms add; by default the plug-in class's resolved output ports."""
-        self.open()
-        spawn = spawn or self.default_spawn
-        if name in self._by_name:
+        m = self._member(name, plugin, params, slots, context, sizes, transforms, outputs)
+        peer_fields = dict(slot_sizes=m["slot_sizes"], outputs=[tuple(o) for o in m["outputs"]],
+                           slot_labels=[f"{s['port']}<-{s['source']}" for s in m["slots"]])
+        return self._add_peer(name, peer_fields, m, spawn)
+
+    def add_group(self, group: str, members: Sequence[Mapping[str, Any]],
+                  spawn: str | None = None) -> list["GroupMemberHost"]:
+        """Several controllers served by one process, named `group`: one TICK per step
+        carries all their inputs, one OUTPUT all their outputs. `members`: the keyword
+        arguments of `add` (name, plugin, params, slots, context, sizes, transforms,
+        outputs) per controller, in order. Returns one ControllerHost per member."""
+        if not members:
+            raise BadInput(f"process group {group!r} has no controllers")
+        configs = [self._member(**dict(m)) for m in members]
+        slot_sizes, outputs, labels = [], [], []
+        for m in configs:
+            slot_sizes += m["slot_sizes"]
+            outputs += [(f"{m['name']}.{p}", n) for p, n in m["outputs"]]
+            labels += [f"{m['name']}:{s['port']}<-{s['source']}" for s in m["slots"]]
+        wire = self._add_peer(group, dict(slot_sizes=slot_sizes, outputs=outputs, slot_labels=labels),
+                              {"group": configs}, spawn, members=[m["name"] for m in configs])
+        hosts, slot0, out0 = [], 0, 0
+        for i, m in enumerate(configs):
+            layout = OutputLayout(m["outputs"])
+            hosts.append(GroupMemberHost(wire, i, m["name"], layout, out0))
+            slot0 += len(m["slot_sizes"])
+            out0 += layout.total
+        wire.members_hosts = hosts
+        return hosts
+
+    def _member(self, name: str, plugin: str, params: Mapping[str, Any], slots: Sequence[Slot],
+                context: Context, sizes: Mapping[str, int] | None = None, transforms: Sequence = (),
+                outputs: Mapping[str, int] | None = None) -> dict:
+        """One controller's part of a CONFIG: all the process needs to build its runtime."""
+        if name in self._controllers:
             raise BadInput(f"controller {name!r} is added twice")
-        if spawn not in ("process", "thread", "none"):
-            raise ValueError(f"spawn = {spawn!r}")
         if outputs is None:
             cls = load_controller_class(plugin, where=f"controller {name!r} plugin",
                                         search=self.plugin_path)
             _, outs = resolved_ports(cls, params, sizes or {})
             outputs = {p: port.size for p, port in outs.items()}
+        self._controllers.add(name)
+        return {"name": name, "plugin": plugin, "params": dict(params),
+                "slots": [_slot_dict(s) for s in slots], "slot_sizes": [int(s.size) for s in slots],
+                "context": dataclasses.asdict(context), "sizes": dict(sizes or {}),
+                "transforms": [_transform_spec(tr) for tr in transforms],
+                "outputs": [[str(p), int(n)] for p, n in outputs.items()]}
+
+    def _add_peer(self, name: str, peer_fields: dict, body: dict, spawn: str | None,
+                  members: Sequence[str] = ()) -> "RemoteHost":
+        """One process on the carrier: a controller, or a group of them (`members`)."""
+        self.open()
+        spawn = spawn or self.default_spawn
+        if name in self._by_name:
+            raise BadInput(f"{'process group' if members else 'controller'} {name!r} is added "
+                           "twice (a process group's name must differ from every controller "
+                           "that has its own process)")
+        if spawn not in ("process", "thread", "none"):
+            raise ValueError(f"spawn = {spawn!r}")
         sender = len(self.hosts) + 1
         if sender > 0xFFFF:
             raise BadInput("more than 65535 remote controllers in one run")
-        peer = PeerInfo(name=name, sender=sender, slot_sizes=[int(s.size) for s in slots],
-                        outputs=[(str(p), int(n)) for p, n in outputs.items()],
-                        slot_labels=[f"{s.port}<-{s.source}" for s in slots])
+        peer = PeerInfo(name=name, sender=sender, **peer_fields)
         self.carrier.add_peer(peer)
         config = {
             "run": self.run_id, "name": name, "sender": sender, "session": self.session,
-            "protocol": VERSION, "plugin": plugin, "plugin_path": self.plugin_path,
-            "params": dict(params),
-            "slots": [_slot_dict(s) for s in slots], "slot_sizes": peer.slot_sizes,
-            "context": dataclasses.asdict(context), "sizes": dict(sizes or {}),
-            "transforms": [_transform_spec(tr) for tr in transforms],
-            "outputs": [list(o) for o in peer.outputs],
+            "protocol": VERSION, "plugin_path": self.plugin_path, **body,
+            "slot_sizes": peer.slot_sizes, "outputs": [list(o) for o in peer.outputs],
             "timeouts": dataclasses.asdict(self.timeouts),
         }
-        host = RemoteHost(self, peer, config, spawn)
+        host = RemoteHost(self, peer, config, spawn, members=members)
         self.hosts.append(host)
         self._by_name[name] = host
         self._by_sender[sender] = host
@@ -226,11 +269,11 @@ class RemoteControllers:
         else:
             if self.key is not None and self.key_file is None:
                 self.key_file = str(self._write_key_file())
-            _log_master(f"waiting for controller {name!r}; start it with: " + " ".join(self.command(name)))
+            _log_master(f"waiting for {host.what}; start it with: " + " ".join(self.command(name)))
         return host
 
     def command(self, name: str) -> list[str]:
-        """The command line that starts controller `name` by hand (e.g. on another machine)."""
+        """The command line that starts controller (or process group) `name` by hand."""
         host = self._by_name[name]
         return ["cosim", "controller"] + self._controller_args(host)
 
@@ -392,10 +435,20 @@ def _file_safe(name: str) -> str:
 class RemoteHost(ControllerHost):
     """The master-side stand-in for a controller that runs in another process."""
 
-    def __init__(self, group: RemoteControllers, peer: PeerInfo, config: dict, spawn: str):
+    def __init__(self, group: RemoteControllers, peer: PeerInfo, config: dict, spawn: str,
+                 members: Sequence[str] = ()):
         self.group = group
         self.peer = peer
         self.name = peer.name
+        # a process group: the controllers it serves; messages about it name them
+        self.members = list(members)
+        self.members_hosts: list[GroupMemberHost] = []
+        self.what = (f"process group {self.name!r} ({_controller_list(self.members)})"
+                     if self.members else f"controller {self.name!r}")
+        self.component = self.name
+        self._pending: list[Delivery | None] | None = None   # a group's inputs of this tick
+        self._pending_at: tuple[int, float] = (0, 0.0)
+        self._flat: np.ndarray | None = None       # a group's reply of this tick, split by members
         self.config = config
         self.spawn = spawn
         self.layout = OutputLayout(peer.outputs)
@@ -468,7 +521,7 @@ class RemoteHost(ControllerHost):
             self.duplicate_hello += 1
             self.group.carrier.counters.bump("duplicate_controller")
             first = self._hello or {}
-            self._refuse(info, f"another process claimed controller {self.name!r} first (pid "
+            self._refuse(info, f"another process claimed {self.what} first (pid "
                                f"{first.get('pid')} on {first.get('host')!r}); this one was "
                                "refused")
             return
@@ -546,22 +599,22 @@ class RemoteHost(ControllerHost):
                     self._drain()
                     if self._error is not None:
                         raise self._failure_from_error(during="setup")
-                    raise RunFailure(f"controller {self.name!r} {problem} before it was ready",
-                                     component=self.name)
+                    raise RunFailure(f"{self.what} {problem} before it was ready",
+                                     component=self.component)
                 if self._gone and self._hello is not None:
-                    raise RunFailure(f"controller {self.name!r}: {self._gone} before it was ready",
-                                     component=self.name)
+                    raise RunFailure(f"{self.what}: {self._gone} before it was ready",
+                                     component=self.component)
                 next_check = now + POLL
             if now >= deadline:
                 if self._hello is None:
                     hint = ("" if self.spawn != "none" else
                             "; start it with: " + " ".join(g.command(self.name)))
-                    raise RunFailure(f"controller {self.name!r} did not connect within "
+                    raise RunFailure(f"{self.what} did not connect within "
                                      f"{t.connect:g} s ({g.carrier.describe()}, run id "
-                                     f"{g.run_id!r}){hint}", component=self.name)
-                raise RunFailure(f"controller {self.name!r} connected but was not ready within "
+                                     f"{g.run_id!r}){hint}", component=self.component)
+                raise RunFailure(f"{self.what} connected but was not ready within "
                                  f"{t.setup:g} s (plug-in {self.config['plugin']!r} setup)",
-                                 component=self.name)
+                                 component=self.component)
             g._wait(self, min(POLL, max(deadline - now, 0.001)))
         self._started = True
 
@@ -577,8 +630,8 @@ class RemoteHost(ControllerHost):
         if self._error is not None:
             raise self._failure_from_error()
         if self._gone is not None:
-            raise RunFailure(f"controller {self.name!r}: {self._gone} (t = {t:g} s)",
-                             component=self.name, time=t)
+            raise RunFailure(f"{self.what}: {self._gone} (t = {t:g} s)",
+                             component=self.component, time=t)
         self._seq = seq = self._seq + 1
         self._reply = None
         self._awaiting = seq
@@ -590,10 +643,56 @@ class RemoteHost(ControllerHost):
         except CosimError:
             raise
         except Exception as exc:  # noqa: BLE001 - a broken carrier link
-            raise RunFailure(f"controller {self.name!r}: sending tick {tick} failed: "
-                             f"{type(exc).__name__}: {exc}", component=self.name, time=t) from exc
+            raise RunFailure(f"{self.what}: sending tick {tick} failed: "
+                             f"{type(exc).__name__}: {exc}", component=self.component, time=t) from exc
 
     def collect(self) -> dict[str, np.ndarray]:
+        values = self.collect_flat()
+        try:
+            return self.layout.split(values)
+        except Exception as exc:  # noqa: BLE001 - Malformed: a reply of the wrong size
+            raise RunFailure(f"{self.what}: {exc} at t = {self._t:g} s",
+                             component=self.component, time=self._t) from None
+
+    # -- a process group: its members' submits make one TICK, its OUTPUT their outputs -------
+    def _member_submit(self, i: int, tick: int, t: float, delivery: Delivery) -> None:
+        if self._pending is None:
+            self._pending = [None] * len(self.members)
+            self._pending_at = (tick, t)
+            self._flat = None
+        self._pending[i] = delivery
+        if all(d is not None for d in self._pending):
+            self._send_pending()           # the whole group is in: off it goes, before any collect
+
+    def _send_pending(self) -> None:
+        pending, self._pending = self._pending, None
+        tick, t = self._pending_at
+        missing = [self.members[i] for i, d in enumerate(pending) if d is None]
+        if missing:                        # resolve checks that a group shares one period
+            raise RunFailure(f"{self.what}: {_controller_list(missing)} not due at tick {tick} "
+                             "with the others; a process group steps together",
+                             component=self.component, time=t)
+        values: list = []
+        active: list = []
+        for d in pending:
+            values += d.values
+            active += d.active
+        self.submit(tick, t, Delivery(values=values, active=active))
+
+    def _member_outputs(self) -> np.ndarray:
+        if self._flat is None:
+            if self._pending is not None:
+                self._send_pending()
+            flat = self.collect_flat()
+            if flat.size != self.layout.total:
+                raise RunFailure(f"{self.what}: {flat.size} output values, the group's layout has "
+                                 f"{self.layout.total} (t = {self._t:g} s)",
+                                 component=self.component, time=self._t)
+            self._flat = flat
+        return self._flat
+
+    def collect_flat(self) -> np.ndarray:
+        """This tick's reply: the output vector in the CONFIG's layout."""
         reply = self._reply
         if reply is None:
             reply = self._await_reply()
@@ -607,11 +706,7 @@ class RemoteHost(ControllerHost):
         values = reply.values
         if values is None:                 # Zenoh: decoded here, not on the receive thread
             values = np.frombuffer(reply.raw, dtype="<f8", offset=40).copy()
-        try:
-            return self.layout.split(values)
-        except Exception as exc:  # noqa: BLE001 - Malformed: a reply of the wrong size
-            raise RunFailure(f"controller {self.name!r}: {exc} at t = {self._t:g} s",
-                             component=self.name, time=self._t) from None
+        return values
 
     def _await_reply(self) -> Message:
         g = self.group
@@ -625,8 +720,8 @@ class RemoteHost(ControllerHost):
             if self._error is not None:
                 raise self._failure_from_error()
             if self._gone is not None:
-                raise RunFailure(f"controller {self.name!r}: {self._gone} at t = {self._t:g} s "
-                                 f"(tick {self._tick})", component=self.name, time=self._t)
+                raise RunFailure(f"{self.what}: {self._gone} at t = {self._t:g} s "
+                                 f"(tick {self._tick})", component=self.component, time=self._t)
             now = time.monotonic()
             if now >= next_check:
                 problem = self._process_problem()
@@ -636,21 +731,22 @@ class RemoteHost(ControllerHost):
                         return self._reply
                     if self._error is not None:
                         raise self._failure_from_error()
-                    raise RunFailure(f"controller {self.name!r} {problem} at t = {self._t:g} s "
-                                     f"(tick {self._tick})", component=self.name, time=self._t)
+                    raise RunFailure(f"{self.what} {problem} at t = {self._t:g} s "
+                                     f"(tick {self._tick})", component=self.component, time=self._t)
                 next_check = now + POLL
             if now >= deadline:
-                raise RunFailure(f"controller {self.name!r} did not answer tick {self._tick} "
+                raise RunFailure(f"{self.what} did not answer tick {self._tick} "
                                  f"(t = {self._t:g} s) within {limit:g} s (network.timeout): "
                                  "it hangs or its process is unreachable",
-                                 component=self.name, time=self._t)
+                                 component=self.component, time=self._t)
             g._wait_step(min(POLL, deadline - now))
 
     def _failure_from_error(self, during: str | None = None) -> RunFailure:
         e = self._error or {}
         msg = e.get("message") or "unspecified error"
-        if during and self.name not in msg:
-            msg = f"controller {self.name!r} failed in {during}: {msg}"
+        who = e.get("component")
+        if during and self.name not in msg and not (who in self.members and repr(who) in msg):
+            msg = f"{self.what} failed in {during}: {msg}"
         return RunFailure(msg, component=e.get("component") or self.name,
                           variable=e.get("variable"), time=e.get("time"),
                           traceback=e.get("traceback"))
@@ -695,6 +791,44 @@ class RemoteHost(ControllerHost):
         return d
 
 
+class GroupMemberHost(ControllerHost):
+    """One controller of a process group, seen from the master: its inputs travel in the
+    group's TICK (sent once every member of the group has submitted), its outputs are its
+    part of the group's OUTPUT. Faults of the group's process are the group's (named with
+    all its controllers); an exception of this controller's plug-in names this one."""
+
+    def __init__(self, wire: RemoteHost, index: int, name: str, layout: OutputLayout, offset: int):
+        self.wire = wire
+        self.index = index
+        self.name = name
+        self.layout = layout
+        self._a, self._b = offset, offset + layout.total
+
+    def start(self) -> None:
+        self.wire.start()                  # the first member waits for the group's READY
+
+    def submit(self, tick: int, t: float, delivery: Delivery) -> None:
+        self.wire._member_submit(self.index, tick, t, delivery)
+
+    def collect(self) -> dict[str, np.ndarray]:
+        return self.layout.split(self.wire._member_outputs()[self._a:self._b])
+
+    def stop(self) -> None:
+        self.wire.stop()
+
+    def stats(self) -> dict:
+        return {**self.wire.stats(), "process_group": self.wire.name}
+
+
+def _controller_list(names: Sequence[str]) -> str:
+    """'a', 'b' and 'c' — or, for a long list, the first and the last few and the count."""
+    shown = [repr(n) for n in names]
+    if len(shown) > 6:
+        shown = shown[:3] + ["…"] + shown[-2:]
+        return f"controllers {', '.join(shown)} ({len(names)})"
+    return ("controller " if len(shown) == 1 else "controllers ") + ", ".join(shown)
+
+
 def _log_master(text: str) -> None:
     sys.stderr.write(f"cosim: {text}\n")
     sys.stderr.flush()
@@ -722,7 +856,8 @@ def check_options(network) -> None:
 
 def make_remote_hosts(plan, carrier: str, make_runtime, out_dir: str | Path | None = None):
     """Hosts for `plan.controllers` (in order): `process = true` ones as RemoteHost over
-    `carrier`, the others in-process. Returns (hosts, session); the caller calls
+    `carrier`, those with a group name (`process = "name"`) as members of one process per
+    group, the others in-process. Returns (hosts, session); the caller calls
     `session.close()` after stopping the hosts (it stops processes and servers)."""
     from .host import InProcessHost
     net = plan.scenario.network
@@ -736,18 +871,30 @@ def make_remote_hosts(plan, carrier: str, make_runtime, out_dir: str | Path | No
     if carrier == "can" and getattr(session.carrier, "options", None) is not None \
             and session.carrier.options.interface == "virtual":
         spawn = "thread"                     # python-can's virtual bus lives in one process
-    hosts = []
     try:
-        for c in plan.controllers:
-            rt = make_runtime(plan, c)
+        runtimes = [make_runtime(plan, c) for c in plan.controllers]
+        hosts: list = [None] * len(plan.controllers)
+        groups: dict[str, list[int]] = {}
+        for j, (c, rt) in enumerate(zip(plan.controllers, runtimes)):
             if not c.process:
-                hosts.append(InProcessHost(rt))
-                continue
-            outputs = {p: port.size for p, port in rt.out_ports.items()}
-            hosts.append(session.add(c.name, c.plugin, c.params, c.slots, rt.context,
-                                     sizes=c.sizes, transforms=rt.transforms, outputs=outputs,
-                                     spawn=spawn))
+                hosts[j] = InProcessHost(rt)
+            elif isinstance(c.process, str):
+                groups.setdefault(c.process, []).append(j)
+            else:
+                hosts[j] = session.add(**_member_args(c, rt), spawn=spawn)
+        for group, members in groups.items():
+            grouped = session.add_group(group, [_member_args(plan.controllers[j], runtimes[j])
+                                                 for j in members], spawn=spawn)
+            for j, h in zip(members, grouped):
+                hosts[j] = h
     except BaseException:
         session.close()
         raise
     return hosts, session
+
+
+def _member_args(c, rt) -> dict:
+    """The keyword arguments of RemoteControllers.add for controller plan `c`, runtime `rt`."""
+    return dict(name=c.name, plugin=c.plugin, params=c.params, slots=c.slots, context=rt.context,
+                sizes=c.sizes, transforms=rt.transforms,
+                outputs={p: port.size for p, port in rt.out_ports.items()})

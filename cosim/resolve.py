@@ -60,7 +60,7 @@ class ControllerPlan:
     plugin: str
     cls: type[Controller]
     params: dict
-    process: bool
+    process: bool | str             # True: a process of its own; a name: that process group
     period: int
     plant: str | None
     in_ports: dict[str, Port]
@@ -172,6 +172,7 @@ def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], 
             raise BadInput(f"agents.{key} = {names!r}: needs one name per agent ({n}, agents.n), "
                            f"not {len(names)}")
     outs, ins = _as_list(a.output), _as_list(a.input)
+    process = _agent_processes(a.controller, n)
     plants, ctrls, conns = [], [], []
     for i in range(n):
         pp = {k: _per_agent(v, i, n, f"agents.plant.parameters.{k}") for k, v in a.plant.parameters.items()}
@@ -181,9 +182,9 @@ def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], 
                                  parameters=pp, start=ps, **shared))
         cp = {k: _per_agent(v, i, n, f"agents.controller.parameters.{k}")
               for k, v in a.controller.parameters.items()}
-        shared = a.controller.model_dump(exclude={"parameters"})
+        shared = a.controller.model_dump(exclude={"parameters", "process", "processes"})
         ctrls.append(_validated(ControllerSpec, f"agents.controller (agent {i + 1})", name=cn[i],
-                                plant=pn[i], parameters=cp, **shared))
+                                plant=pn[i], parameters=cp, process=process[i], **shared))
         conns.append(_Conn([f"{pn[i]}.{v}" for v in outs], [f"{cn[i]}.y"],
                            f"agents (sense of agent {i + 1})", local=True))
         conns.append(_Conn([f"{cn[i]}.u"], [f"{pn[i]}.{v}" for v in ins],
@@ -227,6 +228,49 @@ def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], 
             "scattering": g.scattering.b if g.scattering else None,
             "scattering_neighbours": nbrs}
     return plants, ctrls, conns, info
+
+
+def _agent_processes(spec, n: int) -> list:
+    """`process` of each agent's controller: `processes = K` splits the agents into K
+    contiguous groups "agents-1" … "agents-K" (sizes differing by at most one, the larger
+    first), one `cosim controller` process each; otherwise `process` as given."""
+    k = spec.processes
+    if k is None:
+        return [spec.process] * n
+    if isinstance(spec.process, str):
+        raise BadInput(f"agents.controller: process = {spec.process!r} and processes = {k}: give "
+                       "one (a group name puts all agents in one process, processes = K in K)")
+    if k > n:
+        raise BadInput(f"agents.controller.processes = {k}: at most one process per agent "
+                       f"(agents.n = {n})")
+    size, extra = divmod(n, k)
+    out = []
+    for g in range(k):
+        out += [f"agents-{g + 1}"] * (size + (g < extra))
+    return out
+
+
+def _check_groups(controllers: list["ControllerPlan"], clock: Clock) -> None:
+    """A process group (`process = "name"`) steps its controllers together in one process:
+    they share one period, and its name is no other controller's (`cosim controller --name`
+    serves a controller or a group by name)."""
+    groups: dict[str, list[ControllerPlan]] = {}
+    for c in controllers:
+        if isinstance(c.process, str):
+            groups.setdefault(c.process, []).append(c)
+    names = {c.name for c in controllers}
+    for g, members in groups.items():
+        if g in names and all(m.name != g for m in members):
+            raise BadInput(f"controller[{members[0].name}].process = {g!r}: that is the name of "
+                           f"controller {g!r}, which is not in the group; name the group otherwise")
+        first = members[0]
+        for m in members[1:]:
+            if m.period != first.period:
+                raise BadInput(f"controller[{m.name}].process = {g!r}: its period "
+                               f"({m.period * clock.tick:g} s) differs from that of "
+                               f"controller {first.name!r} ({first.period * clock.tick:g} s) in "
+                               "the same process group, which steps its controllers together; "
+                               "give them one period or separate groups")
 
 
 def _schedule(g, n: int, sc: Scenario):
@@ -478,6 +522,7 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
                 raise BadInput(f"{where}.actuate: needs controller.plant to name the plant it drives")
             conns.append(_Conn([f"{c.name}.{port}"], [f"{c.plant}.{v}" for v in _as_list(var)],
                                f"{where}.actuate.{port}", local=True))
+    _check_groups(controllers, clock)
     by_ctrl = {c.name: c for c in controllers}
     for k, c in enumerate(sc.connection):
         conns.append(_Conn(_as_list(c.from_), _as_list(c.to), f"connection[{k}]",

@@ -108,7 +108,7 @@ def place_controllers(plan: Plan, carrier: str, all_processes: bool = False) -> 
         return
     if all_processes:
         for c in plan.controllers:
-            c.process = True
+            c.process = c.process or True       # a process group stays one
     if not any(c.process for c in plan.controllers):
         what = "has no controllers" if not plan.controllers else "marks no controller `process = true`"
         raise BadInput(f"{plan.source}: --carrier {carrier}: the scenario {what}, so nothing would run "
@@ -120,9 +120,11 @@ def place_controllers(plan: Plan, carrier: str, all_processes: bool = False) -> 
 
 def placement(plan: Plan, carrier: str) -> dict:
     """run.json "controllers": where each controller ran and over what."""
+    remote = carrier != "inproc"
     return {c.name: {"plugin": c.plugin,
-                     "ran": "process" if c.process and carrier != "inproc" else "in-process",
-                     "over": carrier if c.process and carrier != "inproc" else None}
+                     "ran": "process" if c.process and remote else "in-process",
+                     "over": carrier if c.process and remote else None,
+                     **({"process_group": c.process} if isinstance(c.process, str) and remote else {})}
             for c in plan.controllers}
 
 

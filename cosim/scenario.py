@@ -340,12 +340,18 @@ class AgentPlantSpec(_PlantFields):
     start: dict[str, PerAgentScalar] = Field(default_factory=dict)
 
 
+# a process group: controllers with the same name share one `cosim controller` process
+GroupName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+
 class AgentControllerSpec(_Strict):
     """The controller of every agent (and the common part of a [[controller]])."""
     plugin: str
-    process: bool = False
+    process: Union[bool, GroupName] = False
     parameters: dict[str, Any] = Field(default_factory=dict)
     period: PositiveSeconds | None = None
+    # [agents.controller] only: the agents' controllers in this many processes (contiguous)
+    processes: Annotated[int, Field(ge=1, le=L.MAX_AGENTS)] | None = None
 
 
 class ControllerSpec(AgentControllerSpec):
@@ -353,6 +359,14 @@ class ControllerSpec(AgentControllerSpec):
     plant: str | None = None
     sense: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
     actuate: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _no_processes(self):
+        if self.processes is not None:
+            raise field_error("processes", self.processes, "processes = K splits the agents of "
+                              "[agents.controller] into K processes; a [[controller]] names its "
+                              "group with process = \"group-name\"")
+        return self
 
 
 Endpoint = Union[str, list[str]]
