@@ -1,10 +1,11 @@
-"""`cosim controller`: host one plug-in controller as its own process.
+"""`cosim controller`: host one plug-in controller — or a process group — as its own process.
 
     cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run RUN --name c1 \
                      [--plugin-path DIR]...
 
 The orchestrator starts these itself (`cosim.supervise`) for controllers with
-`process = true`; a user starts one by hand with the command the orchestrator prints.
+`process = true` and for every process group (`process = "group-name"`, served with
+`--name`/`--group` and the group's name); a user starts one by hand with the command the orchestrator prints.
 The arguments name the carrier and how to reach the orchestrator; everything about the
 plug-in arrives over the carrier (`cosim.controller_server`). `--plugin-path DIR`
 (repeatable) adds folders where `module:Class` plug-ins are looked up on this machine,
@@ -32,6 +33,7 @@ examples:
   cosim controller --carrier can --connect ws://127.0.0.1:54701 --run demo --name c1
   cosim controller --carrier can --can-interface socketcan --can-channel can0 --run demo --name c1
   cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run demo --name c1 --plugin-path ~/laws
+  cosim controller --carrier zenoh --connect tcp/127.0.0.1:7447 --run demo --group agents-1
 
 `cosim orchestrate` starts these itself for controllers with process = true; start one by
 hand (another terminal or machine) with the endpoint and run id the orchestrator prints,
@@ -53,7 +55,10 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the run's carrier (default zenoh)")
     parser.add_argument("--run", "--run-id", dest="run", required=True, metavar="RUN_ID",
                         help="the run id the orchestrator printed")
-    parser.add_argument("--name", required=True, help="the controller's name in the scenario")
+    parser.add_argument("--name", "--group", dest="name", required=True,
+                        help="the controller's name in the scenario, or the name of a process "
+                             "group (process = \"group-name\"): this process then serves all "
+                             "the group's controllers")
     parser.add_argument("--connect", "--endpoint", dest="connect", metavar="ENDPOINT",
                         help="zenoh: the orchestrator's (or router's) endpoint(s), comma-separated, "
                              "e.g. tcp/127.0.0.1:7447; can: the python-can-remote server, "

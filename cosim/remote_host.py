@@ -282,7 +282,8 @@ class RemoteControllers:
         command line (visible to every user in `ps`): a spawned controller gets it in its
         environment, a hand-started one reads the key file."""
         by_hand = ["--key-file", self.key_file] if self.key_file and host.spawn == "none" else []
-        return (["--carrier", self.carrier.kind, "--run", self.run_id, "--name", host.name,
+        return (["--carrier", self.carrier.kind, "--run", self.run_id,
+                 "--group" if host.members else "--name", host.name,
                  "--connect-timeout", repr(self.timeouts.connect),
                  "--idle-timeout", repr(self.timeouts.idle)]
                 + by_hand + self.carrier.controller_args(host.peer))

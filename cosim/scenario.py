@@ -340,14 +340,19 @@ class AgentPlantSpec(_PlantFields):
     start: dict[str, PerAgentScalar] = Field(default_factory=dict)
 
 
-# a process group: controllers with the same name share one `cosim controller` process
-GroupName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+def _process_value(v: Any) -> Any:
+    """`process`: true / false, or the name of a process group — controllers with the same
+    name share one `cosim controller` process (a name that is also a command-line word)."""
+    if isinstance(v, bool) or (isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.\-]{1,64}", v)):
+        return v
+    raise PydanticCustomError("process", "expected true, false or a process group's name "
+                              "(1 to 64 letters, digits, '_', '.', '-')")
 
 
 class AgentControllerSpec(_Strict):
     """The controller of every agent (and the common part of a [[controller]])."""
     plugin: str
-    process: Union[bool, GroupName] = False
+    process: Annotated[Union[bool, str], BeforeValidator(_process_value)] = False
     parameters: dict[str, Any] = Field(default_factory=dict)
     period: PositiveSeconds | None = None
     # [agents.controller] only: the agents' controllers in this many processes (contiguous)
