@@ -295,34 +295,79 @@ def raw_can(n: int, steps: int, rounds: int):
 # cosim lockstep
 # ---------------------------------------------------------------------------------------
 
-def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict):
+def split(n: int, processes: int) -> list[range]:
+    """n controllers in `processes` contiguous groups (as `processes = K` splits agents)."""
+    size, extra = divmod(n, processes)
+    out, a = [], 0
+    for g in range(processes):
+        b = a + size + (g < extra)
+        out.append(range(a, b))
+        a = b
+    return out
+
+
+def _stepper(hosts):
+    """One lockstep step of `hosts` as the master does it: submit to all, then collect all."""
+    from cosim.runtime import Delivery
+    value = [np.array([1.0])]
+    active = [True]
+    k = 0
+
+    def step():
+        nonlocal k
+        d = Delivery(value, active)
+        t = k * 0.001
+        for h in hosts:
+            h.submit(k, t, d)
+        for h in hosts:
+            h.collect()
+        k += 1
+    return step
+
+
+def in_process(n: int, steps: int, rounds: int):
+    """The same N Passthrough controllers in-process: what their steps cost without a carrier."""
+    from cosim.controller import Context, load_controller_class
+    from cosim.host import InProcessHost
+    from cosim.runtime import ControllerRuntime, Slot
+    cls = load_controller_class("plugins_for_tests:Passthrough", "bench", search=[str(ROOT / "tests")])
+    hosts = [InProcessHost(ControllerRuntime(f"c{i}", cls, {}, [Slot("x", 1, "p1")],
+                                             Context(f"c{i}", 0.001, 0.0, 1))) for i in range(n)]
+    for h in hosts:
+        h.start()
+    step = _stepper(hosts)
+    for _ in range(200):
+        step()
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        yield (time.perf_counter() - t0) / steps
+
+
+def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict,
+             processes: int | None = None):
+    """N Passthrough controllers in processes of their own, or in `processes` process groups."""
     from cosim.controller import Context
     from cosim.remote_host import RemoteControllers
-    from cosim.runtime import Delivery, Slot
+    from cosim.runtime import Slot
     slots = [Slot("x", 1, "p1")]
     with RemoteControllers(carrier, f"bench-{carrier}-{n}", options=options, timeout=10,
                            plugin_path=[ROOT / "tests"]) as rc:
-        hosts = [rc.add(f"c{i}", "plugins_for_tests:Passthrough", {}, slots,
-                        Context(f"c{i}", 0.001, 0.0, 1)) for i in range(n)]
+        member = lambda i: dict(name=f"c{i}", plugin="plugins_for_tests:Passthrough",  # noqa: E731
+                                params={}, slots=slots, context=Context(f"c{i}", 0.001, 0.0, 1))
+        if processes is None:
+            hosts = [rc.add(**member(i)) for i in range(n)]
+        else:
+            hosts = [h for g, idx in enumerate(split(n, processes))
+                     for h in rc.add_group(f"g{g + 1}", [member(i) for i in idx])]
         for h in hosts:
             h.start()
-        value = [np.array([1.0])]
-        active = [True]
-        k = 0
-
-        def step():
-            nonlocal k
-            d = Delivery(value, active)
-            t = k * 0.001
-            for h in hosts:
-                h.submit(k, t, d)
-            for h in hosts:
-                h.collect()
-            k += 1
+        step = _stepper(hosts)
         for _ in range(200):
             step()
-        pids = [h.process.pid for h in hosts]
-        cpu = CPU.setdefault(f"{carrier}{options}{n}", [])
+        pids = sorted({h.process.pid for h in rc.hosts})
+        cpu = CPU.setdefault(f"{carrier}{options}{n}{processes}", [])
         for _ in range(rounds):
             m0, c0 = _self_cpu(), sum(_proc_cpu(p) for p in pids)
             t0 = time.perf_counter()
@@ -391,7 +436,10 @@ class _Router:
             cls.proc = None
 
 
-def run(variants, ns, steps, rounds) -> list[dict]:
+def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[dict]:
+    """Rows per variant and N; with `groups`, per number of processes P too (N controllers
+    in P process groups), each beside the raw round trip, the raw fan-out to P processes and
+    the N controllers stepped in-process."""
     rows = []
     for name in variants:
         carrier, opts = VARIANTS[name]
@@ -405,23 +453,30 @@ def run(variants, ns, steps, rounds) -> list[dict]:
             raw_rel = lambda k, *a: raw_zenoh(k, *a, router=router, reliable=True)  # noqa: E731
         else:
             raw_fn = raw_rel = raw_can
-        for n in ns:
-            print(f"{name}: N = {n} …", file=sys.stderr, flush=True)
-            gens = {"raw1": raw_fn(1, steps, rounds), "lock": lockstep(carrier, n, steps, rounds, opts)}
+        for n, procs in [(n, p) for n in ns for p in (groups or [None]) if p is None or p <= n]:
+            print(f"{name}: N = {n}" + (f" in {procs} processes" if procs else "") + " …",
+                  file=sys.stderr, flush=True)
+            gens = {"raw1": raw_fn(1, steps, rounds),
+                    "lock": lockstep(carrier, n, steps, rounds, opts, procs)}
             if carrier == "zenoh":
                 gens["raw1r"] = raw_rel(1, steps, rounds)
-            if n > 1:
-                gens["rawN"] = raw_fn(n, steps, rounds)
+            fan = n if procs is None else procs           # the processes the library talks to
+            if fan > 1:
+                gens["rawN"] = raw_fn(fan, steps, rounds)
+            if procs is not None:
+                gens["inproc"] = in_process(n, steps, rounds)
             res = interleave(gens)
             raw1 = statistics.median(res["raw1"])
             raw1r = statistics.median(res["raw1r"]) if "raw1r" in res else raw1
             lock = statistics.median(res["lock"])
             rawn = statistics.median(res["rawN"]) if "rawN" in res else raw1
             target = 1.5 * raw1 + n * C_TARGET
-            cpu = CPU.get(f"{carrier}{opts}{n}", [(0.0, 0.0)])
+            cpu = CPU.get(f"{carrier}{opts}{n}{procs}", [(0.0, 0.0)])
             m_cpu = statistics.median(c[0] for c in cpu)
             c_cpu = statistics.median(c[1] for c in cpu)
-            rows.append({"carrier": name, "n": n, "master_cpu": m_cpu, "controller_cpu": c_cpu / n,
+            rows.append({"carrier": name, "n": n, "processes": procs, "master_cpu": m_cpu,
+                         "controller_cpu": c_cpu / n,
+                         "inproc": statistics.median(res["inproc"]) if "inproc" in res else None,
                          "raw_rtt": raw1, "raw_rtt_reliable": raw1r, "raw_fanout": rawn, "lockstep": lock, "target": target,
                          "c": (lock - 1.5 * raw1) / n, "c_vs_fanout": (lock - rawn) / n,
                          "met": lock <= target, "rounds": {k: v for k, v in res.items()}})
@@ -444,6 +499,44 @@ def table(rows) -> str:
     lines.append("(µs. CPU: user + system time of the orchestrator process — all its threads, "
                  "Zenoh's included — and of the controller processes, per step; the CAN server's own "
                  "process is not counted.)")
+    return "\n".join(lines)
+
+
+def group_table(rows) -> str:
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    lines = ["| carrier | N | processes | raw round trip | raw fan-out to the processes | "
+             "N steps in-process | **lockstep per step** | target 1.5·RTT + N·20 | met | "
+             "lockstep − raw fan-out | orchestrator CPU per step | controller processes' CPU per step |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['carrier']} | {r['n']} | {r['processes']} | {us(r['raw_rtt'])} | "
+                     f"{us(r['raw_fanout'])} | {us(r['inproc'])} | **{us(r['lockstep'])}** | "
+                     f"{us(r['target'])} | {'yes' if r['met'] else 'no'} | "
+                     f"{us(r['lockstep'] - r['raw_fanout'])} | {us(r['master_cpu'])} | "
+                     f"{us(r['controller_cpu'] * r['n'])} |")
+    lines.append("")
+    lines.append("(µs. Raw fan-out: the bare library exchanging one message each way with as many "
+                 "echo processes as the lockstep has controller processes — 1 or 2. CPU: user + "
+                 "system time of the orchestrator process (all its threads) and of all controller "
+                 "processes together, per step; the CAN server's process is not counted.)")
+    return "\n".join(lines)
+
+
+def group_analysis(rows) -> str:
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    met = [f"{r['carrier']} N = {r['n']} in {r['processes']}" for r in rows if r["met"]]
+    missed = [r for r in rows if not r["met"]]
+    lines = ["Reading the table:", ""]
+    lines.append(f"* **Target met** for {', '.join(met) if met else 'none'}.")
+    for r in missed:
+        floor = r["raw_fanout"]
+        lines.append(f"* **{r['carrier']} N = {r['n']} in {r['processes']} process"
+                     f"{'es' if r['processes'] > 1 else ''}: {us(r['lockstep'])} µs against "
+                     f"{us(r['target'])}.** The bare library's own exchange with "
+                     f"{r['processes']} process{'es' if r['processes'] > 1 else ''} takes "
+                     f"{us(floor)} µs in the same run ({us(floor / (1.5 * r['raw_rtt']) * 100)} % "
+                     f"of 1.5·RTT); cosim adds {us(r['lockstep'] - floor)} µs, of which the N "
+                     f"controllers' own steps are {us(r['inproc'])} µs in-process.")
     return "\n".join(lines)
 
 
@@ -506,10 +599,9 @@ def analysis(rows) -> str:
     return "\n".join(lines)
 
 
-def write_docs(text: str) -> None:
+def write_docs(text: str, section: str = "## Lockstep exchange\n") -> None:
     path = ROOT / "docs" / "performance.md"
     doc = path.read_text(encoding="utf-8") if path.exists() else "# Performance\n"
-    section = "## Lockstep exchange\n"
     start = doc.find(section)
     if start < 0:
         doc = doc.rstrip("\n") + "\n\n" + text.rstrip("\n") + "\n"
@@ -535,6 +627,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="1,4,16")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--groups", metavar="P,...", help="controller groups: the N controllers in P "
+                    "processes (e.g. 1,2) instead of one process each; --write-docs then writes "
+                    "the section \"Lockstep: controller groups\"")
     ap.add_argument("--write-docs", action="store_true", help="update docs/performance.md")
     ap.add_argument("--json", metavar="FILE", help="also write the rows (incl. every round) as JSON")
     ap.add_argument("--from-json", metavar="FILE", help="no measuring: the rows of an earlier --json")
@@ -545,10 +640,12 @@ def main(argv=None) -> int:
         rows = json.loads(Path(a.from_json).read_text())
     else:
         try:
-            rows = run(carriers, ns, a.steps, a.rounds)
+            rows = run(carriers, ns, a.steps, a.rounds,
+                       [int(x) for x in a.groups.split(",")] if a.groups else None)
         finally:
             _Router.stop()
-    t = table(rows)
+    grouped = any(r.get("processes") for r in rows)
+    t = group_table(rows) if grouped else table(rows)
     print(t)
     if LOST:
         print("raw round trips lost (2 s without an answer): "
@@ -572,6 +669,18 @@ def main(argv=None) -> int:
         else:
             cmd_args = [x for x in (argv if argv is not None else sys.argv[1:]) if x != "--write-docs"]
         cmd = "python benchmarks/bench_lockstep.py " + " ".join(cmd_args) + " --write-docs"
+        if grouped:
+            intro = ("N controllers (the Passthrough plug-in, one scalar each way) in 1 or 2 "
+                     "`cosim controller` processes (`process = \"group-name\"`): per step one TICK "
+                     "to each process with all its controllers' inputs and one OUTPUT back, side "
+                     "by side in the same run with the bare library's round trip, its fan-out to "
+                     "the same number of processes and the same controllers stepped in-process. "
+                     f"Rounds alternate; medians of {a.rounds} rounds × {a.steps} steps.")
+            write_docs(f"## Lockstep: controller groups\n\n```\n{cmd}\n```\n\n{intro}\n\n{t}\n\n"
+                       f"({time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
+                       f"shared with other work; Python {platform.python_version()}.)\n\n"
+                       f"{group_analysis(rows)}\n", "## Lockstep: controller groups\n")
+            return 0
         intro = ("Per-step cost of the lockstep exchange (submit a tick to N controller processes, "
                  "collect their answers) with the Echo plug-in (`y = x`, one scalar each way), side by "
                  "side in the same run with a bare ping-pong of the same library between two processes "

@@ -449,6 +449,7 @@ class RemoteHost(ControllerHost):
         self.component = self.name
         self._pending: list[Delivery | None] | None = None   # a group's inputs of this tick
         self._pending_at: tuple[int, float] = (0, 0.0)
+        self._missing = 0
         self._flat: np.ndarray | None = None       # a group's reply of this tick, split by members
         self.config = config
         self.spawn = spawn
@@ -660,9 +661,12 @@ class RemoteHost(ControllerHost):
         if self._pending is None:
             self._pending = [None] * len(self.members)
             self._pending_at = (tick, t)
+            self._missing = len(self.members)
             self._flat = None
+        if self._pending[i] is None:
+            self._missing -= 1
         self._pending[i] = delivery
-        if all(d is not None for d in self._pending):
+        if not self._missing:
             self._send_pending()           # the whole group is in: off it goes, before any collect
 
     def _send_pending(self) -> None:
