@@ -15,6 +15,10 @@ Life cycle of one controller (M = master, C = controller)::
     M → C  STOP     (teardown)     C → M  DONE
     M → *  HEARTBEAT               (while idle; a controller leaves when they stop)
 
+A process group (several controllers in one process) is one controller on the wire:
+its CONFIG lists the members' parts under "group", its TICK carries their slots and its
+OUTPUT their outputs, concatenated in the group's order.
+
 Every message carries the run's *session id* (a random 64-bit number the master draws
 per run and hands out in CONFIG), the *sender id* (0 = master, 1..N = controllers) and a
 *sequence number* (strictly increasing per sender and direction; a reply echoes the

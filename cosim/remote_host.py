@@ -19,6 +19,12 @@ that it is gone) becomes a `RunFailure` naming it; `close()` stops every control
 reaps every process it spawned (cosim.supervise). `make_remote_hosts` builds the hosts of
 a run plan, `check_options` validates the carrier tables without opening anything.
 
+`add_group(name, members)` puts several controllers in one process (a *process group*,
+`process = "name"` in a scenario): on the carrier the group is one controller whose slots
+and outputs are its members' concatenated, so every carrier moves it unchanged — one TICK
+per step once all members were submitted, one OUTPUT that each member's host
+(`GroupMemberHost`) takes its part of.
+
 Authentication (cosim.auth, `auth` / `key_file` in the carrier table): on by default for
 spawned controllers, with a random key per run handed to them in their environment; the
 first HELLO of a name binds it to that process's instance, a later one of another
