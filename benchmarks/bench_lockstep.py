@@ -79,6 +79,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _rounds(once, steps: int, rounds: int, warm: int = 200):
+    """Warm up with `warm` calls of `once`, then yield the time per call of each round."""
+    for _ in range(warm):
+        once()
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            once()
+        yield (time.perf_counter() - t0) / steps
+
+
 def _child(args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, __file__, *args], env=env)
@@ -186,13 +197,7 @@ def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliab
                 pass
             if time.monotonic() > end:
                 raise RuntimeError("echo processes did not come up")
-        for _ in range(200):
-            once()
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                once()
-            yield (time.perf_counter() - t0) / steps
+        yield from _rounds(once, steps, rounds)
         for p in pubs:
             p.put(b"quit")
     finally:
@@ -270,13 +275,7 @@ def raw_can(n: int, steps: int, rounds: int):
         for b in buses:                     # drain stray answers
             while b.recv(0.05) is not None:
                 pass
-        for _ in range(100):
-            once()
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                once()
-            yield (time.perf_counter() - t0) / steps
+        yield from _rounds(once, steps, rounds, warm=100)
         for b in buses:
             b.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
     finally:
@@ -335,14 +334,7 @@ def in_process(n: int, steps: int, rounds: int):
                                              Context(f"c{i}", 0.001, 0.0, 1))) for i in range(n)]
     for h in hosts:
         h.start()
-    step = _stepper(hosts)
-    for _ in range(200):
-        step()
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step()
-        yield (time.perf_counter() - t0) / steps
+    yield from _rounds(_stepper(hosts), steps, rounds)
 
 
 def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict,
