@@ -210,12 +210,12 @@ def test_a_group_over_can_is_one_node_with_its_controllers_signals(tmp_path):
 EX1 = CS / "ex1_point_masses.toml"
 
 
-def _faulty(tmp_path, carrier, monkeypatch, mode, at, processes=2):
+def _faulty(tmp_path, carrier, monkeypatch, mode, at, processes=2, extra=()):
     monkeypatch.chdir(TESTS)          # the processes find plugins_for_tests in the working folder
     return _run(EX1, tmp_path / carrier, carrier,
                 ["simulation.stop_time=1", "agents.controller.plugin=plugins_for_tests:FaultySync",
                  f'agents.controller.parameters={{K = 1.0, at = {at}, mode = "{mode}"}}',
-                 f"agents.controller.processes={processes}"])
+                 f"agents.controller.processes={processes}", *extra])
 
 
 @pytest.mark.parametrize("carrier", ["zenoh", pytest.param("can", marks=pytest.mark.slow)])
@@ -237,6 +237,16 @@ def test_a_killed_group_process_names_the_group_and_its_controllers(tmp_path, mo
     assert pq.read_table(res.results).num_rows == 30
 
 
+def test_a_hanging_group_names_the_group_and_its_controllers(tmp_path, monkeypatch):
+    res = _faulty(tmp_path, "zenoh", monkeypatch, "hang", "[9.0, 9.0, 0.2, 9.0]", processes=1,
+                  extra=["network.timeout=1", "network.zenoh.stop_timeout=1"])
+    assert res.status == "failed"
+    err = res.run["error"]
+    assert ("process group 'agents-1' (controllers 'c1', 'c2', 'c3', 'c4') did not answer tick 20 "
+            "(t = 0.2 s) within 1 s") in err["message"], err
+    assert pq.read_table(res.results).num_rows == 20
+
+
 def test_a_controller_failing_in_setup_inside_a_group_is_named():
     members = _members(2)
     members[1].update(plugin="plugins_for_tests:RaisesInSetup", params={}, sizes={},
@@ -249,6 +259,17 @@ def test_a_controller_failing_in_setup_inside_a_group_is_named():
 
 
 # -- bad input at check ----------------------------------------------------------------------
+
+def test_processes_splits_the_agents_into_contiguous_groups():
+    from cosim.resolve import _agent_processes
+    from cosim.scenario import AgentControllerSpec
+    spec = AgentControllerSpec(plugin="output_sync", processes=4)
+    groups = _agent_processes(spec, 10)
+    assert groups == ["agents-1"] * 3 + ["agents-2"] * 3 + ["agents-3"] * 2 + ["agents-4"] * 2
+    assert _agent_processes(AgentControllerSpec(plugin="x", processes=3), 3) == \
+        ["agents-1", "agents-2", "agents-3"]
+    assert _agent_processes(AgentControllerSpec(plugin="x", process="g"), 2) == ["g", "g"]
+
 
 def _check(tmp_path, capsys, path, *needles, extra=()):
     code = main(["check", str(path), *extra])
