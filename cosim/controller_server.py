@@ -158,7 +158,7 @@ class GroupRuntime:
     member's fault is raised as MemberFailed naming it."""
 
     def __init__(self, config: dict, plugin_path: Sequence[str] = ()):
-        self.members: list[tuple[str, ControllerRuntime | None, OutputLayout, int, int]] = []
+        self.members: list[tuple[str, ControllerRuntime, OutputLayout, int, int]] = []
         self.total = 0
         s0 = 0
         for m in config["group"]:
@@ -256,7 +256,8 @@ class _TickServer:
     def _tick(self, msg: Message) -> None:
         c, name = self.carrier, self.name
         if self.failed or self.runtime is None:
-            c.send_error(msg.seq, {"message": f"controller {name!r} failed earlier", "component": name})
+            what = "process group" if isinstance(self.runtime, GroupRuntime) else "controller"
+            c.send_error(msg.seq, {"message": f"{what} {name!r} failed earlier", "component": name})
             return
         try:
             vec = self.step_flat(msg.t, msg.delivery)

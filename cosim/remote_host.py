@@ -215,13 +215,11 @@ class RemoteControllers:
             labels += [f"{m['name']}:{s['port']}<-{s['source']}" for s in m["slots"]]
         wire = self._add_peer(group, dict(slot_sizes=slot_sizes, outputs=outputs, slot_labels=labels),
                               {"group": configs}, spawn, members=[m["name"] for m in configs])
-        hosts, slot0, out0 = [], 0, 0
+        hosts, out0 = [], 0
         for i, m in enumerate(configs):
             layout = OutputLayout(m["outputs"])
             hosts.append(GroupMemberHost(wire, i, m["name"], layout, out0))
-            slot0 += len(m["slot_sizes"])
             out0 += layout.total
-        wire.members_hosts = hosts
         return hosts
 
     def _member(self, name: str, plugin: str, params: Mapping[str, Any], slots: Sequence[Slot],
@@ -449,7 +447,6 @@ class RemoteHost(ControllerHost):
         self.name = peer.name
         # a process group: the controllers it serves; messages about it name them
         self.members = list(members)
-        self.members_hosts: list[GroupMemberHost] = []
         self.what = (f"process group {self.name!r} ({_controller_list(self.members)})"
                      if self.members else f"controller {self.name!r}")
         self.component = self.name
