@@ -46,6 +46,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Sequence
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -79,15 +80,21 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _rounds(once, steps: int, rounds: int, warm: int = 200):
-    """Warm up with `warm` calls of `once`, then yield the time per call of each round."""
+def _rounds(once, steps: int, rounds: int, warm: int = 200, cpu: list | None = None,
+            pids: Sequence[int] = ()):
+    """Warm up with `warm` calls of `once`, then yield the time per call of each round; with
+    `cpu`, append the CPU time per call of this process and the processes `pids` together."""
     for _ in range(warm):
         once()
     for _ in range(rounds):
+        c0 = _self_cpu() + sum(_proc_cpu(p) for p in pids)
         t0 = time.perf_counter()
         for _ in range(steps):
             once()
-        yield (time.perf_counter() - t0) / steps
+        dt = (time.perf_counter() - t0) / steps
+        if cpu is not None:
+            cpu.append((_self_cpu() + sum(_proc_cpu(p) for p in pids) - c0) / steps)
+        yield dt
 
 
 def _child(args: list[str]) -> subprocess.Popen:
@@ -149,7 +156,8 @@ def zenoh_echo(port: int, i: int, mode: str = "peer", reliable: str = "0") -> No
         s.close()
 
 
-def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliable: bool = False):
+def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliable: bool = False,
+              cpu: list | None = None):
     """A generator: each next() times one round of `steps` fan-outs to n echo processes
     (peer to peer, or everyone a client of the router on port `router`)."""
     import zenoh
@@ -197,7 +205,7 @@ def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliab
                 pass
             if time.monotonic() > end:
                 raise RuntimeError("echo processes did not come up")
-        yield from _rounds(once, steps, rounds)
+        yield from _rounds(once, steps, rounds, cpu=cpu, pids=[p.pid for p in procs])
         for p in pubs:
             p.put(b"quit")
     finally:
@@ -231,7 +239,7 @@ def can_echo(url: str) -> None:
         bus.shutdown()
 
 
-def raw_can(n: int, steps: int, rounds: int):
+def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None):
     """n = 1: two clients of the stock server on one bus; n > 1: one bus per echo (paths)."""
     import can
     import select
@@ -275,7 +283,8 @@ def raw_can(n: int, steps: int, rounds: int):
         for b in buses:                     # drain stray answers
             while b.recv(0.05) is not None:
                 pass
-        yield from _rounds(once, steps, rounds, warm=100)
+        yield from _rounds(once, steps, rounds, warm=100, cpu=cpu,
+                           pids=[p.pid for p in procs] + [srv.proc.pid])
         for b in buses:
             b.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
     finally:
@@ -359,14 +368,17 @@ def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict,
         for _ in range(200):
             step()
         pids = sorted({h.process.pid for h in rc.hosts})
+        server = getattr(getattr(rc.carrier, "_server", None), "proc", None)   # CAN's server process
+        spid = [server.pid] if server is not None else []
         cpu = CPU.setdefault(f"{carrier}{options}{n}{processes}", [])
         for _ in range(rounds):
-            m0, c0 = _self_cpu(), sum(_proc_cpu(p) for p in pids)
+            m0, c0, s0 = _self_cpu(), sum(_proc_cpu(p) for p in pids), sum(_proc_cpu(p) for p in spid)
             t0 = time.perf_counter()
             for _ in range(steps):
                 step()
             dt = (time.perf_counter() - t0) / steps
-            cpu.append(((_self_cpu() - m0) / steps, (sum(_proc_cpu(p) for p in pids) - c0) / steps))
+            cpu.append(((_self_cpu() - m0) / steps, (sum(_proc_cpu(p) for p in pids) - c0) / steps,
+                        (sum(_proc_cpu(p) for p in spid) - s0) / steps))
             yield dt
         stats = rc.stats()["carrier"]
         bad = {kk: v for kk, v in stats.items() if isinstance(v, int) and v}
@@ -441,21 +453,22 @@ def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[di
             router = _Router.endpoint()
             opts["connect"] = [f"tcp/127.0.0.1:{router}"]
         if carrier == "zenoh":
-            raw_fn = lambda k, *a: raw_zenoh(k, *a, router=router)              # noqa: E731
+            raw_fn = lambda k, *a, **kw: raw_zenoh(k, *a, router=router, **kw)      # noqa: E731
             raw_rel = lambda k, *a: raw_zenoh(k, *a, router=router, reliable=True)  # noqa: E731
         else:
             raw_fn = raw_rel = raw_can
         for n, procs in [(n, p) for n in ns for p in (groups or [None]) if p is None or p <= n]:
             print(f"{name}: N = {n}" + (f" in {procs} processes" if procs else "") + " …",
                   file=sys.stderr, flush=True)
-            gens = {"raw1": raw_fn(1, steps, rounds),
+            raw_cpu, fan_cpu = [], []
+            gens = {"raw1": raw_fn(1, steps, rounds, cpu=raw_cpu),
                     "lock": lockstep(carrier, n, steps, rounds, opts, procs)}
             if carrier == "zenoh":
                 gens["raw1r"] = raw_rel(1, steps, rounds)
             fan = n if procs is None else procs           # the processes the library talks to
             if fan > 1:
-                gens["rawN"] = raw_fn(fan, steps, rounds)
-            if procs is not None:
+                gens["rawN"] = raw_fn(fan, steps, rounds, cpu=fan_cpu)
+            if groups:
                 gens["inproc"] = in_process(n, steps, rounds)
             res = interleave(gens)
             raw1 = statistics.median(res["raw1"])
@@ -463,12 +476,16 @@ def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[di
             lock = statistics.median(res["lock"])
             rawn = statistics.median(res["rawN"]) if "rawN" in res else raw1
             target = 1.5 * raw1 + n * C_TARGET
-            cpu = CPU.get(f"{carrier}{opts}{n}{procs}", [(0.0, 0.0)])
+            cpu = CPU.get(f"{carrier}{opts}{n}{procs}", [(0.0, 0.0, 0.0)])
             m_cpu = statistics.median(c[0] for c in cpu)
             c_cpu = statistics.median(c[1] for c in cpu)
+            s_cpu = statistics.median(c[2] for c in cpu)
+            raw1_cpu = statistics.median(raw_cpu) if raw_cpu else 0.0
             rows.append({"carrier": name, "n": n, "processes": procs, "master_cpu": m_cpu,
                          "controller_cpu": c_cpu / n,
                          "inproc": statistics.median(res["inproc"]) if "inproc" in res else None,
+                         "server_cpu": s_cpu, "raw_cpu": raw1_cpu,
+                         "fanout_cpu": statistics.median(fan_cpu) if fan_cpu else raw1_cpu,
                          "raw_rtt": raw1, "raw_rtt_reliable": raw1r, "raw_fanout": rawn, "lockstep": lock, "target": target,
                          "c": (lock - 1.5 * raw1) / n, "c_vs_fanout": (lock - rawn) / n,
                          "met": lock <= target, "rounds": {k: v for k, v in res.items()}})
@@ -498,38 +515,58 @@ def group_table(rows) -> str:
     us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
     lines = ["| carrier | N | processes | raw round trip | raw fan-out to the processes | "
              "N steps in-process | **lockstep per step** | target 1.5·RTT + N·20 | met | "
-             "lockstep − raw fan-out | orchestrator CPU per step | controller processes' CPU per step |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|"]
+             "CPU: raw round trip | CPU: raw fan-out | CPU: lockstep step (orchestrator + "
+             "controllers + server) | CPU target 1.5·raw + N·20 | met in CPU |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|:-:|"]
     for r in rows:
-        lines.append(f"| {r['carrier']} | {r['n']} | {r['processes']} | {us(r['raw_rtt'])} | "
+        lock_cpu = _lock_cpu(r)
+        cpu_target = 1.5 * r["raw_cpu"] + r["n"] * C_TARGET
+        lines.append(f"| {r['carrier']} | {r['n']} | {r['processes'] or 'N'} | {us(r['raw_rtt'])} | "
                      f"{us(r['raw_fanout'])} | {us(r['inproc'])} | **{us(r['lockstep'])}** | "
                      f"{us(r['target'])} | {'yes' if r['met'] else 'no'} | "
-                     f"{us(r['lockstep'] - r['raw_fanout'])} | {us(r['master_cpu'])} | "
-                     f"{us(r['controller_cpu'] * r['n'])} |")
+                     f"{us(r['raw_cpu'])} | {us(r['fanout_cpu'])} | "
+                     f"{us(lock_cpu)} = {us(r['master_cpu'])} + {us(r['controller_cpu'] * r['n'])}"
+                     f"{' + ' + us(r['server_cpu']) if r['server_cpu'] else ''} | "
+                     f"{us(cpu_target)} | {'yes' if lock_cpu <= cpu_target else 'no'} |")
     lines.append("")
     lines.append("(µs. Raw fan-out: the bare library exchanging one message each way with as many "
                  "echo processes as the lockstep has controller processes — 1 or 2. CPU: user + "
-                 "system time of the orchestrator process (all its threads) and of all controller "
-                 "processes together, per step; the CAN server's process is not counted.)")
+                 "system time per step (per round trip) of every process involved — the "
+                 "orchestrator or raw sender with all its threads, the controller or echo "
+                 "processes, and for CAN the python-can-remote server process.)")
     return "\n".join(lines)
+
+
+def _lock_cpu(r) -> float:
+    return r["master_cpu"] + r["controller_cpu"] * r["n"] + r.get("server_cpu", 0.0)
 
 
 def group_analysis(rows) -> str:
+    """What the grouped table shows, computed from its rows."""
     us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
-    met = [f"{r['carrier']} N = {r['n']} in {r['processes']}" for r in rows if r["met"]]
-    missed = [r for r in rows if not r["met"]]
-    lines = ["Reading the table:", ""]
-    lines.append(f"* **Target met** for {', '.join(met) if met else 'none'}.")
-    for r in missed:
-        floor = r["raw_fanout"]
-        lines.append(f"* **{r['carrier']} N = {r['n']} in {r['processes']} process"
-                     f"{'es' if r['processes'] > 1 else ''}: {us(r['lockstep'])} µs against "
-                     f"{us(r['target'])}.** The bare library's own exchange with "
-                     f"{r['processes']} process{'es' if r['processes'] > 1 else ''} takes "
-                     f"{us(floor)} µs in the same run ({us(floor / (1.5 * r['raw_rtt']) * 100)} % "
-                     f"of 1.5·RTT); cosim adds {us(r['lockstep'] - floor)} µs, of which the N "
-                     f"controllers' own steps are {us(r['inproc'])} µs in-process.")
+    label = lambda r: f"{r['carrier']} N = {r['n']} in {_procs(r)}"   # noqa: E731
+    met = [label(r) for r in rows if r["met"]]
+    met_cpu = [label(r) for r in rows if _lock_cpu(r) <= 1.5 * r["raw_cpu"] + r["n"] * C_TARGET]
+    lines = ["Reading the table:", "",
+             f"* **Target met in wall-clock time** for {', '.join(met) or 'none'}; "
+             f"**in CPU time** (the same target with each figure's CPU instead of its wall-clock "
+             f"time) for {', '.join(met_cpu) or 'none'}."]
+    by = {(r["carrier"], r["n"], r["processes"]): r for r in rows}
+    for carrier in dict.fromkeys(r["carrier"] for r in rows):
+        parts = []
+        for procs, what in ((1, "in one process"), (None, "one process each")):
+            a, b = by.get((carrier, 1, procs)), by.get((carrier, 16, procs))
+            if a and b:
+                parts.append(f"{what} {us((_lock_cpu(b) - _lock_cpu(a)) / 15)} µs")
+        if parts:
+            lines.append(f"* **{carrier}: CPU per additional controller** (N = 1 → 16), "
+                         + ", ".join(parts) + " — against the 20 µs the target allows.")
     return "\n".join(lines)
+
+
+def _procs(r) -> str:
+    p = r["processes"]
+    return "one process each" if p is None else f"{p} process" + ("es" if p > 1 else "")
 
 
 def analysis(rows) -> str:
@@ -620,8 +657,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--groups", metavar="P,...", help="controller groups: the N controllers in P "
-                    "processes (e.g. 1,2) instead of one process each; --write-docs then writes "
-                    "the section \"Lockstep: controller groups\"")
+                    "processes (e.g. each,1,2; each = one process per controller, side by side); "
+                    "--write-docs then writes the section \"Lockstep: controller groups\"")
     ap.add_argument("--write-docs", action="store_true", help="update docs/performance.md")
     ap.add_argument("--json", metavar="FILE", help="also write the rows (incl. every round) as JSON")
     ap.add_argument("--from-json", metavar="FILE", help="no measuring: the rows of an earlier --json")
@@ -633,10 +670,11 @@ def main(argv=None) -> int:
     else:
         try:
             rows = run(carriers, ns, a.steps, a.rounds,
-                       [int(x) for x in a.groups.split(",")] if a.groups else None)
+                       [None if x == "each" else int(x) for x in a.groups.split(",")]
+                       if a.groups else None)
         finally:
             _Router.stop()
-    grouped = any(r.get("processes") for r in rows)
+    grouped = any(r.get("inproc") is not None for r in rows)
     t = group_table(rows) if grouped else table(rows)
     print(t)
     if LOST:
