@@ -113,27 +113,32 @@ initial_history = "zero"
 
 
 def mixed_scenario(tmp_path, processes) -> Path:
-    """Four point masses, output_sync over a delayed ring; controller i has `process` =
+    """Point masses, output_sync over a delayed ring; controller i has `process` =
     processes[i] (a group name, true or false)."""
+    n = len(processes)
     plants = "".join(f'\n[[plant]]\nname = "p{i}"\nfmu = "point_mass"\nparameters = {{ m = {i}.0 }}'
-                     f'\nstart = {{ dq = {(-1) ** i * i}.0 }}\n' for i in range(1, 5))
+                     f'\nstart = {{ dq = {(-1) ** i * i}.0 }}\n' for i in range(1, n + 1))
     ctrls = "".join(f'\n[[controller]]\nname = "c{i}"\nplugin = "output_sync"\nplant = "p{i}"'
                     f'\nsense = {{ y = "dq" }}\nactuate = {{ u = "tau" }}\nprocess = {p}\n'
                     for i, p in enumerate(processes, 1))
-    edges = "".join(f'\n[[connection]]\nfrom = "p{i % 4 + 1}.dq"\nto = "c{i}.nbr"\n' for i in range(1, 5))
+    edges = "".join(f'\n[[connection]]\nfrom = "p{i % n + 1}.dq"\nto = "c{i}.nbr"\n'
+                    for i in range(1, n + 1))
     return write(tmp_path, MIXED.format(plants=plants, controllers=ctrls, edges=edges))
 
 
 def test_groups_mixed_with_single_processes_and_in_process_controllers(tmp_path):
-    path = mixed_scenario(tmp_path, ['"pair"', "true", '"pair"', "false"])
+    """A group of 2 (not adjacent), a group of 1, a process of its own, one in-process."""
+    path = mixed_scenario(tmp_path, ['"pair"', "true", '"pair"', "false", '"solo"'])
     ref = _table(_run(path, tmp_path / "inproc", "inproc"))
     res = _run(path, tmp_path / "zenoh", "zenoh")
     assert _table(res).equals(ref)
     placed = res.run["controllers"]
-    assert [placed[c]["ran"] for c in ("c1", "c2", "c3", "c4")] == ["process"] * 3 + ["in-process"]
-    assert placed["c1"]["process_group"] == placed["c3"]["process_group"] == "pair"
+    assert [placed[f"c{i}"]["ran"] for i in range(1, 6)] == ["process"] * 3 + ["in-process", "process"]
+    assert [placed[f"c{i}"].get("process_group") for i in range(1, 6)] == \
+        ["pair", None, "pair", None, "solo"]
     stats = res.run["host_stats"]
-    assert stats["c1"]["pid"] == stats["c3"]["pid"] != stats["c2"]["pid"]
+    assert stats["c1"]["pid"] == stats["c3"]["pid"]
+    assert len({stats[c]["pid"] for c in ("c1", "c2", "c5")}) == 3
 
 
 # -- the group's messages, library level ------------------------------------------------------
