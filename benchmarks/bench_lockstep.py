@@ -260,8 +260,9 @@ def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None):
             pend = set(socks)
             while pend:
                 r, _, _ = select.select(list(pend), [], [], 5)
-                if not r:
-                    raise RuntimeError("raw CAN echo timed out")
+                if not r:                 # a frame lost on the way (a loaded server): count it
+                    LOST[("can", n)] = LOST.get(("can", n), 0) + 1
+                    return
                 for sk in r:
                     if socks[sk].recv(0) is not None:
                         pend.discard(sk)
@@ -679,7 +680,8 @@ def main(argv=None) -> int:
     print(t)
     if LOST:
         print("raw round trips lost (2 s without an answer): "
-              + ", ".join(f"{k[0]} publishers{' via router' if k[1] else ''}: {v}" for k, v in LOST.items()))
+              + ", ".join(f"CAN fan-out to {k[1]}: {v}" if k[0] == "can" else
+                        f"{k[0]} publishers{' via router' if k[1] else ''}: {v}" for k, v in LOST.items()))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2, default=float))
     if a.write_docs:
