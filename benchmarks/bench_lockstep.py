@@ -534,7 +534,8 @@ def group_table(rows) -> str:
                  "echo processes as the lockstep has controller processes — 1 or 2. CPU: user + "
                  "system time per step (per round trip) of every process involved — the "
                  "orchestrator or raw sender with all its threads, the controller or echo "
-                 "processes, and for CAN the python-can-remote server process.)")
+                 "processes, and for CAN the python-can-remote server process; read from /proc in "
+                 "clock ticks of 10 ms, so ± 10 µs per step at 1000 steps a round.)")
     return "\n".join(lines)
 
 
@@ -562,6 +563,22 @@ def group_analysis(rows) -> str:
         if parts:
             lines.append(f"* **{carrier}: CPU per additional controller** (N = 1 → 16), "
                          + ", ".join(parts) + " — against the 20 µs the target allows.")
+        each, one, two = (by.get((carrier, 16, p)) for p in (None, 1, 2))
+        if each and one:
+            lines.append(f"  N = 16 in one process against one process each: "
+                         f"{us(one['lockstep'])} against {us(each['lockstep'])} µs per step "
+                         f"({each['lockstep'] / one['lockstep']:.1f}× faster), "
+                         f"{us(_lock_cpu(one))} against {us(_lock_cpu(each))} µs of CPU "
+                         f"({_lock_cpu(each) / _lock_cpu(one):.1f}× less).")
+        if one and two:
+            lines.append(f"  The second process: the bare library's own fan-out to 2 processes "
+                         f"costs {us(two['fanout_cpu'])} µs of CPU per round trip against "
+                         f"{us(two['raw_cpu'])} for one ({us(two['raw_fanout'])} against "
+                         f"{us(two['raw_rtt'])} µs wall-clock)"
+                         + (" — already more than 1.5 round trips before cosim adds anything"
+                            if two["fanout_cpu"] > 1.5 * two["raw_cpu"] else "")
+                         + "; N = 16 in 2 processes takes "
+                         f"{us(_lock_cpu(two))} µs of CPU against {us(_lock_cpu(one))} in one.")
     return "\n".join(lines)
 
 
