@@ -229,7 +229,7 @@ def can_echo(url: str) -> None:
     try:
         reply = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
         while True:
-            m = bus.recv(30)
+            m = bus.recv(600)             # rounds of other variants may take minutes
             if m is None or m.arbitration_id == 0x7FF:
                 break
             if m.arbitration_id == 0x100:
