@@ -720,7 +720,8 @@ def main(argv=None) -> int:
         cmd = "python benchmarks/bench_lockstep.py " + " ".join(cmd_args) + " --write-docs"
         if grouped:
             intro = ("N controllers (the Passthrough plug-in, one scalar each way) in 1 or 2 "
-                     "`cosim controller` processes (`process = \"group-name\"`): per step one TICK "
+                     "`cosim controller` processes (`process = \"group-name\"`; processes `N`: one each, "
+                     "as without groups): per step one TICK "
                      "to each process with all its controllers' inputs and one OUTPUT back, side "
                      "by side in the same run with the bare library's round trip, its fan-out to "
                      "the same number of processes and the same controllers stepped in-process. "
