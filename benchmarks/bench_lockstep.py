@@ -46,6 +46,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Sequence
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -77,6 +78,23 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _rounds(once, steps: int, rounds: int, warm: int = 200, cpu: list | None = None,
+            pids: Sequence[int] = ()):
+    """Warm up with `warm` calls of `once`, then yield the time per call of each round; with
+    `cpu`, append the CPU time per call of this process and the processes `pids` together."""
+    for _ in range(warm):
+        once()
+    for _ in range(rounds):
+        c0 = _self_cpu() + sum(_proc_cpu(p) for p in pids)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            once()
+        dt = (time.perf_counter() - t0) / steps
+        if cpu is not None:
+            cpu.append((_self_cpu() + sum(_proc_cpu(p) for p in pids) - c0) / steps)
+        yield dt
 
 
 def _child(args: list[str]) -> subprocess.Popen:
@@ -138,7 +156,8 @@ def zenoh_echo(port: int, i: int, mode: str = "peer", reliable: str = "0") -> No
         s.close()
 
 
-def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliable: bool = False):
+def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliable: bool = False,
+              cpu: list | None = None):
     """A generator: each next() times one round of `steps` fan-outs to n echo processes
     (peer to peer, or everyone a client of the router on port `router`)."""
     import zenoh
@@ -186,13 +205,7 @@ def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliab
                 pass
             if time.monotonic() > end:
                 raise RuntimeError("echo processes did not come up")
-        for _ in range(200):
-            once()
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                once()
-            yield (time.perf_counter() - t0) / steps
+        yield from _rounds(once, steps, rounds, cpu=cpu, pids=[p.pid for p in procs])
         for p in pubs:
             p.put(b"quit")
     finally:
@@ -216,7 +229,7 @@ def can_echo(url: str) -> None:
     try:
         reply = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
         while True:
-            m = bus.recv(30)
+            m = bus.recv(600)             # rounds of other variants may take minutes
             if m is None or m.arbitration_id == 0x7FF:
                 break
             if m.arbitration_id == 0x100:
@@ -226,7 +239,7 @@ def can_echo(url: str) -> None:
         bus.shutdown()
 
 
-def raw_can(n: int, steps: int, rounds: int):
+def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None):
     """n = 1: two clients of the stock server on one bus; n > 1: one bus per echo (paths)."""
     import can
     import select
@@ -247,8 +260,9 @@ def raw_can(n: int, steps: int, rounds: int):
             pend = set(socks)
             while pend:
                 r, _, _ = select.select(list(pend), [], [], 5)
-                if not r:
-                    raise RuntimeError("raw CAN echo timed out")
+                if not r:                 # a frame lost on the way (a loaded server): count it
+                    LOST[("can", n)] = LOST.get(("can", n), 0) + 1
+                    return
                 for sk in r:
                     if socks[sk].recv(0) is not None:
                         pend.discard(sk)
@@ -270,13 +284,8 @@ def raw_can(n: int, steps: int, rounds: int):
         for b in buses:                     # drain stray answers
             while b.recv(0.05) is not None:
                 pass
-        for _ in range(100):
-            once()
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                once()
-            yield (time.perf_counter() - t0) / steps
+        yield from _rounds(once, steps, rounds, warm=100, cpu=cpu,
+                           pids=[p.pid for p in procs] + [srv.proc.pid])
         for b in buses:
             b.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
     finally:
@@ -295,41 +304,82 @@ def raw_can(n: int, steps: int, rounds: int):
 # cosim lockstep
 # ---------------------------------------------------------------------------------------
 
-def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict):
+def split(n: int, processes: int) -> list[range]:
+    """n controllers in `processes` contiguous groups (as `processes = K` splits agents)."""
+    size, extra = divmod(n, processes)
+    out, a = [], 0
+    for g in range(processes):
+        b = a + size + (g < extra)
+        out.append(range(a, b))
+        a = b
+    return out
+
+
+def _stepper(hosts):
+    """One lockstep step of `hosts` as the master does it: submit to all, then collect all."""
+    from cosim.runtime import Delivery
+    value = [np.array([1.0])]
+    active = [True]
+    k = 0
+
+    def step():
+        nonlocal k
+        d = Delivery(value, active)
+        t = k * 0.001
+        for h in hosts:
+            h.submit(k, t, d)
+        for h in hosts:
+            h.collect()
+        k += 1
+    return step
+
+
+def in_process(n: int, steps: int, rounds: int):
+    """The same N Passthrough controllers in-process: what their steps cost without a carrier."""
+    from cosim.controller import Context, load_controller_class
+    from cosim.host import InProcessHost
+    from cosim.runtime import ControllerRuntime, Slot
+    cls = load_controller_class("plugins_for_tests:Passthrough", "bench", search=[str(ROOT / "tests")])
+    hosts = [InProcessHost(ControllerRuntime(f"c{i}", cls, {}, [Slot("x", 1, "p1")],
+                                             Context(f"c{i}", 0.001, 0.0, 1))) for i in range(n)]
+    for h in hosts:
+        h.start()
+    yield from _rounds(_stepper(hosts), steps, rounds)
+
+
+def lockstep(carrier: str, n: int, steps: int, rounds: int, options: dict,
+             processes: int | None = None):
+    """N Passthrough controllers in processes of their own, or in `processes` process groups."""
     from cosim.controller import Context
     from cosim.remote_host import RemoteControllers
-    from cosim.runtime import Delivery, Slot
+    from cosim.runtime import Slot
     slots = [Slot("x", 1, "p1")]
     with RemoteControllers(carrier, f"bench-{carrier}-{n}", options=options, timeout=10,
                            plugin_path=[ROOT / "tests"]) as rc:
-        hosts = [rc.add(f"c{i}", "plugins_for_tests:Passthrough", {}, slots,
-                        Context(f"c{i}", 0.001, 0.0, 1)) for i in range(n)]
+        member = lambda i: dict(name=f"c{i}", plugin="plugins_for_tests:Passthrough",  # noqa: E731
+                                params={}, slots=slots, context=Context(f"c{i}", 0.001, 0.0, 1))
+        if processes is None:
+            hosts = [rc.add(**member(i)) for i in range(n)]
+        else:
+            hosts = [h for g, idx in enumerate(split(n, processes))
+                     for h in rc.add_group(f"g{g + 1}", [member(i) for i in idx])]
         for h in hosts:
             h.start()
-        value = [np.array([1.0])]
-        active = [True]
-        k = 0
-
-        def step():
-            nonlocal k
-            d = Delivery(value, active)
-            t = k * 0.001
-            for h in hosts:
-                h.submit(k, t, d)
-            for h in hosts:
-                h.collect()
-            k += 1
+        step = _stepper(hosts)
         for _ in range(200):
             step()
-        pids = [h.process.pid for h in hosts]
-        cpu = CPU.setdefault(f"{carrier}{options}{n}", [])
+        pids = sorted({h.process.pid for h in rc.hosts})
+        server = getattr(getattr(rc.carrier, "_server", None), "proc", None)   # CAN's server process
+        spid = [server.pid] if server is not None else []
+        cpu = CPU.setdefault(f"{carrier}{options}{n}{processes}", [])
         for _ in range(rounds):
-            m0, c0 = _self_cpu(), sum(_proc_cpu(p) for p in pids)
+            m0, c0, s0 = _self_cpu(), sum(_proc_cpu(p) for p in pids), sum(_proc_cpu(p) for p in spid)
             t0 = time.perf_counter()
             for _ in range(steps):
                 step()
             dt = (time.perf_counter() - t0) / steps
-            cpu.append(((_self_cpu() - m0) / steps, (sum(_proc_cpu(p) for p in pids) - c0) / steps))
+            cpu.append(((_self_cpu() - m0) / steps, (sum(_proc_cpu(p) for p in pids) - c0) / steps,
+                        (sum(_proc_cpu(p) for p in spid) - s0) / steps))
             yield dt
         stats = rc.stats()["carrier"]
         bad = {kk: v for kk, v in stats.items() if isinstance(v, int) and v}
@@ -391,7 +441,10 @@ class _Router:
             cls.proc = None
 
 
-def run(variants, ns, steps, rounds) -> list[dict]:
+def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[dict]:
+    """Rows per variant and N; with `groups`, per number of processes P too (N controllers
+    in P process groups), each beside the raw round trip, the raw fan-out to P processes and
+    the N controllers stepped in-process."""
     rows = []
     for name in variants:
         carrier, opts = VARIANTS[name]
@@ -401,27 +454,39 @@ def run(variants, ns, steps, rounds) -> list[dict]:
             router = _Router.endpoint()
             opts["connect"] = [f"tcp/127.0.0.1:{router}"]
         if carrier == "zenoh":
-            raw_fn = lambda k, *a: raw_zenoh(k, *a, router=router)              # noqa: E731
+            raw_fn = lambda k, *a, **kw: raw_zenoh(k, *a, router=router, **kw)      # noqa: E731
             raw_rel = lambda k, *a: raw_zenoh(k, *a, router=router, reliable=True)  # noqa: E731
         else:
             raw_fn = raw_rel = raw_can
-        for n in ns:
-            print(f"{name}: N = {n} …", file=sys.stderr, flush=True)
-            gens = {"raw1": raw_fn(1, steps, rounds), "lock": lockstep(carrier, n, steps, rounds, opts)}
+        for n, procs in [(n, p) for n in ns for p in (groups or [None]) if p is None or p <= n]:
+            print(f"{name}: N = {n}" + (f" in {procs} processes" if procs else "") + " …",
+                  file=sys.stderr, flush=True)
+            raw_cpu, fan_cpu = [], []
+            gens = {"raw1": raw_fn(1, steps, rounds, cpu=raw_cpu),
+                    "lock": lockstep(carrier, n, steps, rounds, opts, procs)}
             if carrier == "zenoh":
                 gens["raw1r"] = raw_rel(1, steps, rounds)
-            if n > 1:
-                gens["rawN"] = raw_fn(n, steps, rounds)
+            fan = n if procs is None else procs           # the processes the library talks to
+            if fan > 1:
+                gens["rawN"] = raw_fn(fan, steps, rounds, cpu=fan_cpu)
+            if groups:
+                gens["inproc"] = in_process(n, steps, rounds)
             res = interleave(gens)
             raw1 = statistics.median(res["raw1"])
             raw1r = statistics.median(res["raw1r"]) if "raw1r" in res else raw1
             lock = statistics.median(res["lock"])
             rawn = statistics.median(res["rawN"]) if "rawN" in res else raw1
             target = 1.5 * raw1 + n * C_TARGET
-            cpu = CPU.get(f"{carrier}{opts}{n}", [(0.0, 0.0)])
+            cpu = CPU.get(f"{carrier}{opts}{n}{procs}", [(0.0, 0.0, 0.0)])
             m_cpu = statistics.median(c[0] for c in cpu)
             c_cpu = statistics.median(c[1] for c in cpu)
-            rows.append({"carrier": name, "n": n, "master_cpu": m_cpu, "controller_cpu": c_cpu / n,
+            s_cpu = statistics.median(c[2] for c in cpu)
+            raw1_cpu = statistics.median(raw_cpu) if raw_cpu else 0.0
+            rows.append({"carrier": name, "n": n, "processes": procs, "master_cpu": m_cpu,
+                         "controller_cpu": c_cpu / n,
+                         "inproc": statistics.median(res["inproc"]) if "inproc" in res else None,
+                         "server_cpu": s_cpu, "raw_cpu": raw1_cpu,
+                         "fanout_cpu": statistics.median(fan_cpu) if fan_cpu else raw1_cpu,
                          "raw_rtt": raw1, "raw_rtt_reliable": raw1r, "raw_fanout": rawn, "lockstep": lock, "target": target,
                          "c": (lock - 1.5 * raw1) / n, "c_vs_fanout": (lock - rawn) / n,
                          "met": lock <= target, "rounds": {k: v for k, v in res.items()}})
@@ -445,6 +510,81 @@ def table(rows) -> str:
                  "Zenoh's included — and of the controller processes, per step; the CAN server's own "
                  "process is not counted.)")
     return "\n".join(lines)
+
+
+def group_table(rows) -> str:
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    lines = ["| carrier | N | processes | raw round trip | raw fan-out to the processes | "
+             "N steps in-process | **lockstep per step** | target 1.5·RTT + N·20 | met | "
+             "CPU: raw round trip | CPU: raw fan-out | CPU: lockstep step (orchestrator + "
+             "controllers + server) | CPU target 1.5·raw + N·20 | met in CPU |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|:-:|"]
+    for r in rows:
+        lock_cpu = _lock_cpu(r)
+        cpu_target = 1.5 * r["raw_cpu"] + r["n"] * C_TARGET
+        lines.append(f"| {r['carrier']} | {r['n']} | {r['processes'] or 'N'} | {us(r['raw_rtt'])} | "
+                     f"{us(r['raw_fanout'])} | {us(r['inproc'])} | **{us(r['lockstep'])}** | "
+                     f"{us(r['target'])} | {'yes' if r['met'] else 'no'} | "
+                     f"{us(r['raw_cpu'])} | {us(r['fanout_cpu'])} | "
+                     f"{us(lock_cpu)} = {us(r['master_cpu'])} + {us(r['controller_cpu'] * r['n'])}"
+                     f"{' + ' + us(r['server_cpu']) if r['server_cpu'] else ''} | "
+                     f"{us(cpu_target)} | {'yes' if lock_cpu <= cpu_target else 'no'} |")
+    lines.append("")
+    lines.append("(µs. Raw fan-out: the bare library exchanging one message each way with as many "
+                 "echo processes as the lockstep has controller processes — 1 or 2. CPU: user + "
+                 "system time per step (per round trip) of every process involved — the "
+                 "orchestrator or raw sender with all its threads, the controller or echo "
+                 "processes, and for CAN the python-can-remote server process; read from /proc in "
+                 "clock ticks of 10 ms, so ± 10 µs per step at 1000 steps a round.)")
+    return "\n".join(lines)
+
+
+def _lock_cpu(r) -> float:
+    return r["master_cpu"] + r["controller_cpu"] * r["n"] + r.get("server_cpu", 0.0)
+
+
+def group_analysis(rows) -> str:
+    """What the grouped table shows, computed from its rows."""
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    label = lambda r: f"{r['carrier']} N = {r['n']} in {_procs(r)}"   # noqa: E731
+    met = [label(r) for r in rows if r["met"]]
+    met_cpu = [label(r) for r in rows if _lock_cpu(r) <= 1.5 * r["raw_cpu"] + r["n"] * C_TARGET]
+    lines = ["Reading the table:", "",
+             f"* **Target met in wall-clock time** for {', '.join(met) or 'none'}; "
+             f"**in CPU time** (the same target with each figure's CPU instead of its wall-clock "
+             f"time) for {', '.join(met_cpu) or 'none'}."]
+    by = {(r["carrier"], r["n"], r["processes"]): r for r in rows}
+    for carrier in dict.fromkeys(r["carrier"] for r in rows):
+        parts = []
+        for procs, what in ((1, "in one process"), (None, "one process each")):
+            a, b = by.get((carrier, 1, procs)), by.get((carrier, 16, procs))
+            if a and b:
+                parts.append(f"{what} {us((_lock_cpu(b) - _lock_cpu(a)) / 15)} µs")
+        if parts:
+            lines.append(f"* **{carrier}: CPU per additional controller** (N = 1 → 16), "
+                         + ", ".join(parts) + " — against the 20 µs the target allows.")
+        each, one, two = (by.get((carrier, 16, p)) for p in (None, 1, 2))
+        if each and one:
+            lines.append(f"  N = 16 in one process against one process each: "
+                         f"{us(one['lockstep'])} against {us(each['lockstep'])} µs per step "
+                         f"({each['lockstep'] / one['lockstep']:.1f}× faster), "
+                         f"{us(_lock_cpu(one))} against {us(_lock_cpu(each))} µs of CPU "
+                         f"({_lock_cpu(each) / _lock_cpu(one):.1f}× less).")
+        if one and two:
+            lines.append(f"  The second process: the bare library's own fan-out to 2 processes "
+                         f"costs {us(two['fanout_cpu'])} µs of CPU per round trip against "
+                         f"{us(two['raw_cpu'])} for one ({us(two['raw_fanout'])} against "
+                         f"{us(two['raw_rtt'])} µs wall-clock)"
+                         + (" — already more than 1.5 round trips before cosim adds anything"
+                            if two["fanout_cpu"] > 1.5 * two["raw_cpu"] else "")
+                         + "; N = 16 in 2 processes takes "
+                         f"{us(_lock_cpu(two))} µs of CPU against {us(_lock_cpu(one))} in one.")
+    return "\n".join(lines)
+
+
+def _procs(r) -> str:
+    p = r["processes"]
+    return "one process each" if p is None else f"{p} process" + ("es" if p > 1 else "")
 
 
 def analysis(rows) -> str:
@@ -506,10 +646,9 @@ def analysis(rows) -> str:
     return "\n".join(lines)
 
 
-def write_docs(text: str) -> None:
+def write_docs(text: str, section: str = "## Lockstep exchange\n") -> None:
     path = ROOT / "docs" / "performance.md"
     doc = path.read_text(encoding="utf-8") if path.exists() else "# Performance\n"
-    section = "## Lockstep exchange\n"
     start = doc.find(section)
     if start < 0:
         doc = doc.rstrip("\n") + "\n\n" + text.rstrip("\n") + "\n"
@@ -535,6 +674,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="1,4,16")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--groups", metavar="P,...", help="controller groups: the N controllers in P "
+                    "processes (e.g. each,1,2; each = one process per controller, side by side); "
+                    "--write-docs then writes the section \"Lockstep: controller groups\"")
     ap.add_argument("--write-docs", action="store_true", help="update docs/performance.md")
     ap.add_argument("--json", metavar="FILE", help="also write the rows (incl. every round) as JSON")
     ap.add_argument("--from-json", metavar="FILE", help="no measuring: the rows of an earlier --json")
@@ -545,14 +687,18 @@ def main(argv=None) -> int:
         rows = json.loads(Path(a.from_json).read_text())
     else:
         try:
-            rows = run(carriers, ns, a.steps, a.rounds)
+            rows = run(carriers, ns, a.steps, a.rounds,
+                       [None if x == "each" else int(x) for x in a.groups.split(",")]
+                       if a.groups else None)
         finally:
             _Router.stop()
-    t = table(rows)
+    grouped = any(r.get("inproc") is not None for r in rows)
+    t = group_table(rows) if grouped else table(rows)
     print(t)
     if LOST:
         print("raw round trips lost (2 s without an answer): "
-              + ", ".join(f"{k[0]} publishers{' via router' if k[1] else ''}: {v}" for k, v in LOST.items()))
+              + ", ".join(f"CAN fan-out to {k[1]}: {v}" if k[0] == "can" else
+                        f"{k[0]} publishers{' via router' if k[1] else ''}: {v}" for k, v in LOST.items()))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2, default=float))
     if a.write_docs:
@@ -572,6 +718,19 @@ def main(argv=None) -> int:
         else:
             cmd_args = [x for x in (argv if argv is not None else sys.argv[1:]) if x != "--write-docs"]
         cmd = "python benchmarks/bench_lockstep.py " + " ".join(cmd_args) + " --write-docs"
+        if grouped:
+            intro = ("N controllers (the Passthrough plug-in, one scalar each way) in 1 or 2 "
+                     "`cosim controller` processes (`process = \"group-name\"`; processes `N`: one each, "
+                     "as without groups): per step one TICK "
+                     "to each process with all its controllers' inputs and one OUTPUT back, side "
+                     "by side in the same run with the bare library's round trip, its fan-out to "
+                     "the same number of processes and the same controllers stepped in-process. "
+                     f"Rounds alternate; medians of {a.rounds} rounds × {a.steps} steps.")
+            write_docs(f"## Lockstep: controller groups\n\n```\n{cmd}\n```\n\n{intro}\n\n{t}\n\n"
+                       f"({time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} CPUs, "
+                       f"shared with other work; Python {platform.python_version()}.)\n\n"
+                       f"{group_analysis(rows)}\n", "## Lockstep: controller groups\n")
+            return 0
         intro = ("Per-step cost of the lockstep exchange (submit a tick to N controller processes, "
                  "collect their answers) with the Echo plug-in (`y = x`, one scalar each way), side by "
                  "side in the same run with a bare ping-pong of the same library between two processes "

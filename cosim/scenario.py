@@ -340,12 +340,23 @@ class AgentPlantSpec(_PlantFields):
     start: dict[str, PerAgentScalar] = Field(default_factory=dict)
 
 
+def _process_value(v: Any) -> Any:
+    """`process`: true / false, or the name of a process group — controllers with the same
+    name share one `cosim controller` process (a name that is also a command-line word)."""
+    if isinstance(v, bool) or (isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.\-]{1,64}", v)):
+        return v
+    raise PydanticCustomError("process", "expected true, false or a process group's name "
+                              "(1 to 64 letters, digits, '_', '.', '-')")
+
+
 class AgentControllerSpec(_Strict):
     """The controller of every agent (and the common part of a [[controller]])."""
     plugin: str
-    process: bool = False
+    process: Annotated[Union[bool, str], BeforeValidator(_process_value)] = False
     parameters: dict[str, Any] = Field(default_factory=dict)
     period: PositiveSeconds | None = None
+    # [agents.controller] only: the agents' controllers in this many processes (contiguous)
+    processes: Annotated[int, Field(ge=1, le=L.MAX_AGENTS)] | None = None
 
 
 class ControllerSpec(AgentControllerSpec):
@@ -353,6 +364,14 @@ class ControllerSpec(AgentControllerSpec):
     plant: str | None = None
     sense: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
     actuate: dict[str, Union[str, list[str]]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _no_processes(self):
+        if self.processes is not None:
+            raise field_error("processes", self.processes, "processes = K splits the agents of "
+                              "[agents.controller] into K processes; a [[controller]] names its "
+                              "group with process = \"group-name\"")
+        return self
 
 
 Endpoint = Union[str, list[str]]
