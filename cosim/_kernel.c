@@ -1,10 +1,13 @@
 /* The compiled stepping loop of the master (cosim.kernel).
  *
- * It runs stretches of ticks in which only plants and constant-delay links take part:
- * Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through their raw function
- * pointers, ring-buffer delays, hold-last-value inputs and the recorder's rows. It does
- * exactly what cosim/master.py does for such a stretch, in the same order, so the two
- * give identical bytes; Python keeps everything else (controllers, random links).
+ * It runs stretches of ticks in which plants, constant-delay links and the shipped
+ * coupling laws take part: Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
+ * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
+ * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
+ * spring_damper) and the recorder's rows. It does exactly what cosim/master.py does for
+ * such a stretch, in the same order and with the same floating-point operations (built
+ * with -ffp-contract=off, neighbour sums in slot order from 0.0), so the two give
+ * identical bytes; Python keeps everything else.
  */
 #include <math.h>
 #include <stdbool.h>
@@ -29,26 +32,96 @@ typedef struct {
     long long period;      /* ticks */
 } KPlant;
 
+enum { END_PLANT = 0, END_CONTROLLER = 1 };
+
 typedef struct {
-    int src, dst;          /* plant indices */
+    int src_kind, src;     /* sender: a plant or a controller (index) */
+    int dst_kind, dst;     /* receiver */
     int n;                 /* values per message */
-    const int *src_pos;    /* positions in the source's outputs */
-    const unsigned *dst_vr;
+    const int *src_pos;    /* positions in the sender's outputs */
+    const unsigned *dst_vr;/* receiving plant's input value references */
     long long delay;       /* ticks, a multiple of the step */
     double *ring;          /* slots * n: the messages in flight, by send step */
+    int *full;             /* slots: whether a message was sent at that step */
     long long slots;       /* delay / step (0: no delay) */
-    long long first_sent;  /* tick of the first message on the link */
+    double *held;          /* n: what the receiver holds (hold-last) */
+    int has_held;          /* 0 before the first arrival under initial history "none" */
+    long long sent, delivered;   /* messages in this stretch (the network's statistics) */
 } KLink;
 
-enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3 };
+enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4 };
+enum { CHI_LINEAR = 0, CHI_TANH = 1, CHI_SIN = 2, CHI_SATURATION = 3, CHI_CUBIC = 4 };
+
+typedef struct {
+    int law;
+    long long period;      /* ticks, a multiple of the step */
+    int d;                 /* size of the own output y */
+    int y_link;            /* the link into port y */
+    int n_nbr;             /* slots of port nbr, in slot order */
+    const int *nbr_link;
+    const double *nbr_w;
+    int n_out;             /* values of all output ports, concatenated */
+    double *out;
+    int n_ports;           /* output ports and where each starts in out */
+    const int *port_at;
+    double K, sigma, a, limit, B;
+    int N;                 /* kuramoto: N of (39), 0: neighbours present + 1 */
+    int chi;
+    int n_gain;            /* output_sync: K(t) held from t_i ("previous"); 0: constant K */
+    const double *gain_t, *gain_v;
+} KCtrl;
+
+enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4 };
 
 typedef struct {
     int code;
-    int plant;
-    int index;             /* output position (NaN) */
+    int plant;             /* or controller (K_CTRL_NAN) */
+    int index;             /* output position (NaN) or output port (K_CTRL_NAN) */
     long long tick;
     int status;
 } KResult;
+
+enum { REC_PLANT = 0, REC_CONTROLLER = 1 };
+
+typedef struct {
+    KPlant *P; int np;
+    KLink *L; int nl;
+    KCtrl *C; int nc;
+    long long step;
+    double t0, tick_s;
+    long long record_every;
+    int ncol;              /* recorded columns after time */
+    const int *col_kind, *col_src, *col_pos;
+    double *rec;           /* rec_cap rows of 1 + ncol */
+    long long rec_cap;
+} KModel;
+
+/* sizeof and offsetof of every structure shared with ctypes, for kernel.py to compare */
+#define F(S, f) offsetof(S, f)
+long long cosim_kernel_layout(long long *out, int cap) {
+    long long v[] = {
+        sizeof(KPlant), F(KPlant, kind), F(KPlant, component), F(KPlant, do_step), F(KPlant, get),
+        F(KPlant, set), F(KPlant, n_out), F(KPlant, out_vr), F(KPlant, out), F(KPlant, period),
+        sizeof(KLink), F(KLink, src_kind), F(KLink, src), F(KLink, dst_kind), F(KLink, dst),
+        F(KLink, n), F(KLink, src_pos), F(KLink, dst_vr), F(KLink, delay), F(KLink, ring),
+        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, sent),
+        F(KLink, delivered),
+        sizeof(KCtrl), F(KCtrl, law), F(KCtrl, period), F(KCtrl, d), F(KCtrl, y_link),
+        F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
+        F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
+        F(KCtrl, limit), F(KCtrl, B), F(KCtrl, N), F(KCtrl, chi), F(KCtrl, n_gain),
+        F(KCtrl, gain_t), F(KCtrl, gain_v),
+        sizeof(KResult), F(KResult, code), F(KResult, plant), F(KResult, index), F(KResult, tick),
+        F(KResult, status),
+        sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
+        F(KModel, nc), F(KModel, step), F(KModel, t0), F(KModel, tick_s), F(KModel, record_every),
+        F(KModel, ncol), F(KModel, col_kind), F(KModel, col_src), F(KModel, col_pos),
+        F(KModel, rec), F(KModel, rec_cap),
+    };
+    int n = (int)(sizeof v / sizeof v[0]);
+    for (int i = 0; i < n && i < cap; i++) out[i] = v[i];
+    return n;
+}
 
 /* noSetFMUStatePriorToCurrentPoint is false: the master may roll the FMU back later
  * (checkpoints, algebraic loops), which the FMI standard forbids after a true */
@@ -71,72 +144,157 @@ static int plant_write(KPlant *p, const unsigned *vr, int n, const double *v) {
     return ((fmi3SetF)p->set)(p->component, vr, (size_t)n, v, (size_t)n);
 }
 
+/* The receiver takes a message: it holds it, and a plant's inputs are set to it. */
+static int arrive(KModel *m, KLink *q, const double *msg) {
+    memcpy(q->held, msg, sizeof(double) * (size_t)q->n);
+    q->has_held = 1;
+    q->delivered++;
+    if (q->dst_kind == END_PLANT) return plant_write(&m->P[q->dst], q->dst_vr, q->n, q->held);
+    return 0;
+}
+
+/* At send step s, the message sent D steps ago on a delayed link arrives. */
+static int link_deliver(KModel *m, KLink *q, long long s) {
+    if (q->slots == 0) return 0;
+    long long i = s % q->slots;
+    if (!q->full[i]) return 0;
+    q->full[i] = 0;
+    return arrive(m, q, q->ring + (size_t)(i * q->n));
+}
+
+/* The sender's current value leaves at send step s: at once without delay, else into the
+ * slot s % D that link_deliver emptied at this step. */
+static int link_send(KModel *m, KLink *q, long long s, const double *src) {
+    double msg[64];
+    double *dst = q->slots == 0 ? msg : q->ring + (size_t)((s % q->slots) * q->n);
+    for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
+    q->sent++;
+    if (q->slots == 0) return arrive(m, q, msg);
+    q->full[s % q->slots] = 1;
+    return 0;
+}
+
+static double chi(const KCtrl *c, double z) {
+    switch (c->chi) {
+    case CHI_TANH: return c->K * tanh(c->a * z);
+    case CHI_SIN: return c->K * sin(c->a * z);
+    case CHI_SATURATION: return c->K * (z < -c->limit ? -c->limit : z > c->limit ? c->limit : z);
+    case CHI_CUBIC: return c->K * pow(z, 3.0);
+    default: return c->K * z;
+    }
+}
+
+/* output_sync's K(t): table values held from their time on, the first before it */
+static double gain_at(const KCtrl *c, double t) {
+    if (c->n_gain == 0) return c->K;
+    int k = 0;
+    while (k < c->n_gain && c->gain_t[k] <= t) k++;
+    return c->gain_v[k > 0 ? k - 1 : 0];
+}
+
+/* One step of a coupling law, as its Python step computes it (controllers/*.py). */
+static void law_step(const KCtrl *c, const KLink *L, double t) {
+    const double *y = L[c->y_link].held;
+    int d = c->d, present = 0;
+    for (int k = 0; k < c->n_nbr; k++) present += L[c->nbr_link[k]].has_held;
+    double *u = c->out;                       /* port u comes first */
+    if (c->law == LAW_SPRING_DAMPER) {        /* y = [x, v]: u has d/2 values */
+        int h = d / 2;
+        for (int e = 0; e < h; e++) {
+            double acc = 0.0;
+            for (int k = 0; k < c->n_nbr; k++) {
+                const KLink *q = &L[c->nbr_link[k]];
+                if (!q->has_held) continue;
+                const double *yj = q->held;
+                acc += c->nbr_w[k] * (c->K * (yj[e] - y[e]) + c->B * (yj[h + e] - y[h + e]));
+            }
+            u[e] = present ? acc : 0.0;
+        }
+        return;
+    }
+    double g = 1.0;
+    if (c->law == LAW_KURAMOTO) g = c->K / (double)(c->N > 0 ? c->N : present + 1);
+    else if (c->law == LAW_OUTPUT_SYNC) g = gain_at(c, t);
+    for (int e = 0; e < d; e++) {
+        double acc = 0.0;
+        for (int k = 0; k < c->n_nbr; k++) {
+            const KLink *q = &L[c->nbr_link[k]];
+            if (!q->has_held) continue;
+            double yj = q->held[e], w = c->nbr_w[k];
+            if (c->law == LAW_KURAMOTO) acc += w * sin(yj - y[e]);
+            else if (c->law == LAW_OUTPUT_SYNC) acc += w * (c->sigma * yj - y[e]);
+            else acc += w * chi(c, yj - y[e]);
+        }
+        if (c->law == LAW_NONLINEAR) u[e] = acc;      /* u = 0 + Σ w χ: no gain */
+        else u[e] = present ? g * acc : 0.0;
+    }
+    if (c->law == LAW_NONLINEAR) u[d] = 0.0;          /* Vc of a static χ */
+}
+
+static int ctrl_check(const KCtrl *c, KResult *res) {
+    for (int p = 0; p < c->n_ports; p++) {
+        int end = p + 1 < c->n_ports ? c->port_at[p + 1] : c->n_out;
+        for (int j = c->port_at[p]; j < end; j++)
+            if (!isfinite(c->out[j])) { res->index = p; return 1; }
+    }
+    return 0;
+}
+
+#define FAIL(c, who, st) do { res->code = (c); res->plant = (who); res->tick = k; \
+                              res->status = (st); return rows; } while (0)
+
 /* Run ticks (tick0, tick0 + nsteps*step]; plants were last stepped to tick0.
  * Returns rows written to rec (at most rec_cap). */
-long long cosim_kernel_run(KPlant *P, int np, KLink *L, int nl,
-                           long long tick0, long long nsteps, long long step, double t0, double tick_s,
-                           long long record_every, int nrec, const int *rec_plant,
-                           const int *rec_pos, double *rec, long long rec_cap, KResult *res) {
-    long long rows = 0;
-    long long k = tick0;
+long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult *res) {
+    long long rows = 0, k = tick0, step = m->step;
+    KPlant *P = m->P;
+    KLink *L = m->L;
     res->code = K_OK;
     for (long long s = 0; s < nsteps; s++) {
-        double t = t0 + (double)k * tick_s;
-        for (int i = 0; i < np; i++) {
+        double t = m->t0 + (double)k * m->tick_s;
+        for (int i = 0; i < m->np; i++) {
             KPlant *p = &P[i];
             if (k % p->period) continue;
-            int st = plant_step(p, t, (double)p->period * tick_s);
-            if (st > 1) {
-                res->code = st == 100 ? K_TERMINATE : K_FMU_ERROR;
-                res->plant = i; res->tick = k; res->status = st;
-                return rows;
-            }
+            int st = plant_step(p, t, (double)p->period * m->tick_s);
+            if (st > 1) FAIL(st == 100 ? K_TERMINATE : K_FMU_ERROR, i, st);
         }
         k += step;
-        for (int i = 0; i < np; i++) {
+        t = m->t0 + (double)k * m->tick_s;
+        long long sstep = k / step;
+        /* sample the plants; NaN/Inf stops the run */
+        for (int i = 0; i < m->np; i++) {
             KPlant *p = &P[i];
             int st = plant_read(p);
-            if (st > 1) {
-                res->code = K_FMU_ERROR; res->plant = i; res->tick = k; res->status = st;
-                return rows;
-            }
-            for (int j = 0; j < p->n_out; j++) {
-                if (!isfinite(p->out[j])) {
-                    res->code = K_NAN; res->plant = i; res->index = j; res->tick = k;
-                    return rows;
-                }
-            }
+            if (st > 1) FAIL(K_FMU_ERROR, i, st);
+            for (int j = 0; j < p->n_out; j++)
+                if (!isfinite(p->out[j])) { res->index = j; FAIL(K_NAN, i, 0); }
         }
-        for (int l = 0; l < nl; l++) {
+        /* the network delivers what is due at k, plant outputs are sent */
+        for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
-            const double *src = P[q->src].out;
-            double msg[64];
-            const double *deliver = NULL;
-            if (q->slots == 0) {            /* zero delay: delivered at once */
-                for (int j = 0; j < q->n; j++) msg[j] = src[q->src_pos[j]];
-                deliver = msg;
-            } else {
-                /* slot s % D holds the message sent D steps ago: deliver it, then reuse */
-                long long sent_step = (k - q->first_sent) / step;
-                double *slot = q->ring + (size_t)((sent_step % q->slots) * q->n);
-                if (sent_step >= q->slots) {
-                    memcpy(msg, slot, sizeof(double) * (size_t)q->n);
-                    deliver = msg;
-                }
-                for (int j = 0; j < q->n; j++) slot[j] = src[q->src_pos[j]];
-            }
-            if (deliver) {
-                int st = plant_write(&P[q->dst], q->dst_vr, q->n, deliver);
-                if (st > 1) {
-                    res->code = K_FMU_ERROR; res->plant = q->dst; res->tick = k; res->status = st;
-                    return rows;
-                }
-            }
+            int st = link_deliver(m, q, sstep);
+            if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
+            if (st > 1) FAIL(K_FMU_ERROR, q->dst, st);
         }
-        if (k % record_every == 0 && rows < rec_cap) {
-            double *row = rec + (size_t)(rows * (nrec + 1));
-            row[0] = t0 + (double)k * tick_s;
-            for (int c = 0; c < nrec; c++) row[c + 1] = P[rec_plant[c]].out[rec_pos[c]];
+        /* controllers due at k, then their outputs are sent */
+        for (int c = 0; c < m->nc; c++) {
+            KCtrl *q = &m->C[c];
+            if (k % q->period) continue;
+            law_step(q, L, t);
+            if (ctrl_check(q, res)) FAIL(K_CTRL_NAN, c, 0);
+        }
+        for (int l = 0; l < m->nl; l++) {
+            KLink *q = &L[l];
+            if (q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
+            int st = link_send(m, q, sstep, m->C[q->src].out);
+            if (st > 1) FAIL(K_FMU_ERROR, q->dst, st);
+        }
+        if (k % m->record_every == 0 && rows < m->rec_cap) {
+            double *row = m->rec + (size_t)(rows * (m->ncol + 1));
+            row[0] = t;
+            for (int c = 0; c < m->ncol; c++)
+                row[c + 1] = m->col_kind[c] == REC_PLANT ? P[m->col_src[c]].out[m->col_pos[c]]
+                                                         : m->C[m->col_src[c]].out[m->col_pos[c]];
             rows++;
         }
     }

@@ -1,19 +1,24 @@
-"""The compiled stepping loop: plants and constant-delay links without Python in the loop.
+"""The compiled stepping loop: plants, constant-delay links and the shipped coupling laws
+without Python in the loop.
 
-A Python loop over FMI calls costs microseconds per call; the stepping itself of a small
-FMU costs less. For runs with no controllers, Jacobi stepping, Co-Simulation plants and
-constant delays that are whole steps, the master hands the whole stretch to
-`_kernel.c` (compiled with the system C compiler on first use, cached by source hash)
-which calls the FMUs' own function pointers over preallocated buffers. It reproduces the
-Python master's order of operations exactly;
-`tests/test_orchestrate.py::test_compiled_loop_equals_python_loop_bit_for_bit` checks the bytes.
+A Python loop over FMI calls and plug-in steps costs microseconds per call; the stepping
+itself of a small FMU, or one Kuramoto term, costs less. For runs with Jacobi stepping,
+Co-Simulation plants at the base step, constant whole-step delays and only in-process
+controllers of the laws `cosim.kernel_laws` knows, the master hands the whole run after
+tick 0 to `_kernel.c` (compiled with the system C compiler on first use, cached by
+source, compiler, flags and machine), which calls the FMUs' own function pointers over
+preallocated buffers and the laws in C. It reproduces the Python master's order of
+operations and floating-point operations exactly; `tests/test_compiled_network.py`
+checks the bytes per law. Anything else runs in the Python loop, and `eligible` says why.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
+import platform
 import subprocess
 from pathlib import Path
 
@@ -22,26 +27,56 @@ import numpy as np
 from .errors import BadInput, RunFailure
 
 _SRC = Path(__file__).with_name("_kernel.c")
+# no FMA contraction: numpy rounds a*b and then +c, so must C
+CFLAGS = ("-O2", "-ffp-contract=off", "-shared", "-fPIC")
 _lib = None
+
+P_int, P_uint, P_dbl = (ctypes.POINTER(t) for t in (ctypes.c_int, ctypes.c_uint, ctypes.c_double))
 
 
 class KPlant(ctypes.Structure):
     _fields_ = [("kind", ctypes.c_int), ("component", ctypes.c_void_p),
                 ("do_step", ctypes.c_void_p), ("get", ctypes.c_void_p), ("set", ctypes.c_void_p),
-                ("n_out", ctypes.c_int), ("out_vr", ctypes.POINTER(ctypes.c_uint)),
-                ("out", ctypes.POINTER(ctypes.c_double)), ("period", ctypes.c_longlong)]
+                ("n_out", ctypes.c_int), ("out_vr", P_uint), ("out", P_dbl),
+                ("period", ctypes.c_longlong)]
 
 
 class KLink(ctypes.Structure):
-    _fields_ = [("src", ctypes.c_int), ("dst", ctypes.c_int), ("n", ctypes.c_int),
-                ("src_pos", ctypes.POINTER(ctypes.c_int)), ("dst_vr", ctypes.POINTER(ctypes.c_uint)),
-                ("delay", ctypes.c_longlong), ("ring", ctypes.POINTER(ctypes.c_double)),
-                ("slots", ctypes.c_longlong), ("first_sent", ctypes.c_longlong)]
+    _fields_ = [("src_kind", ctypes.c_int), ("src", ctypes.c_int), ("dst_kind", ctypes.c_int),
+                ("dst", ctypes.c_int), ("n", ctypes.c_int), ("src_pos", P_int), ("dst_vr", P_uint),
+                ("delay", ctypes.c_longlong), ("ring", P_dbl), ("full", P_int),
+                ("slots", ctypes.c_longlong), ("held", P_dbl), ("has_held", ctypes.c_int),
+                ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong)]
+
+
+class KCtrl(ctypes.Structure):
+    _fields_ = [("law", ctypes.c_int), ("period", ctypes.c_longlong), ("d", ctypes.c_int),
+                ("y_link", ctypes.c_int), ("n_nbr", ctypes.c_int), ("nbr_link", P_int),
+                ("nbr_w", P_dbl), ("n_out", ctypes.c_int), ("out", P_dbl), ("n_ports", ctypes.c_int),
+                ("port_at", P_int), ("K", ctypes.c_double), ("sigma", ctypes.c_double),
+                ("a", ctypes.c_double), ("limit", ctypes.c_double), ("B", ctypes.c_double),
+                ("N", ctypes.c_int), ("chi", ctypes.c_int), ("n_gain", ctypes.c_int),
+                ("gain_t", P_dbl), ("gain_v", P_dbl)]
 
 
 class KResult(ctypes.Structure):
     _fields_ = [("code", ctypes.c_int), ("plant", ctypes.c_int), ("index", ctypes.c_int),
                 ("tick", ctypes.c_longlong), ("status", ctypes.c_int)]
+
+
+class KModel(ctypes.Structure):
+    _fields_ = [("P", ctypes.POINTER(KPlant)), ("np", ctypes.c_int),
+                ("L", ctypes.POINTER(KLink)), ("nl", ctypes.c_int),
+                ("C", ctypes.POINTER(KCtrl)), ("nc", ctypes.c_int),
+                ("step", ctypes.c_longlong), ("t0", ctypes.c_double), ("tick_s", ctypes.c_double),
+                ("record_every", ctypes.c_longlong), ("ncol", ctypes.c_int),
+                ("col_kind", P_int), ("col_src", P_int), ("col_pos", P_int),
+                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong)]
+
+
+SHARED = (KPlant, KLink, KCtrl, KResult, KModel)     # in the order cosim_kernel_layout lists them
+END_PLANT, END_CONTROLLER = 0, 1
+MAX_VALUES = 64                                       # per message (a C stack buffer)
 
 
 def _cache_dir() -> Path:
@@ -52,188 +87,362 @@ def _cache_dir() -> Path:
     return Path(platformdirs.user_cache_dir("cosim")) / "kernel"
 
 
-def _library_path() -> Path:
-    digest = hashlib.sha256(_SRC.read_bytes()).hexdigest()[:16]
-    return _cache_dir() / f"cosim_kernel_{digest}.so"
+@functools.lru_cache(maxsize=8)
+def _compiler_version(cc: str) -> str:
+    try:
+        proc = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+        return proc.stdout.splitlines()[0] if proc.stdout else ""
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def _library_path(cc: str | None) -> Path:
+    """The cached library of this source built by this compiler with these flags on this
+    machine; without a compiler, any such library built before for this source and machine."""
+    h = hashlib.sha256(_SRC.read_bytes())
+    src = h.hexdigest()[:12]
+    if cc is None:
+        found = sorted(_cache_dir().glob(f"cosim_kernel_{src}_*_{platform.machine()}.so"))
+        return found[0] if found else _cache_dir() / f"cosim_kernel_{src}_none_{platform.machine()}.so"
+    tool = hashlib.sha256("\0".join([cc, _compiler_version(cc), *CFLAGS]).encode()).hexdigest()[:12]
+    return _cache_dir() / f"cosim_kernel_{src}_{tool}_{platform.machine()}.so"
+
+
+def _compiler() -> str | None:
+    from .build import c_compiler
+    return c_compiler()
 
 
 def can_load() -> bool:
     """Whether the kernel is compiled already or a C compiler is there to compile it."""
-    from .build import c_compiler
-    return _lib is not None or _library_path().exists() or c_compiler() is not None
+    return _lib is not None or _compiler() is not None or _library_path(None).exists()
+
+
+def layout_mismatch(lib, structs=SHARED) -> str | None:
+    """Compare the C side's sizeof/offsetof of each shared structure with ctypes'."""
+    want = []
+    for s in structs:
+        want.append((s.__name__, "sizeof", ctypes.sizeof(s)))
+        want += [(s.__name__, name, getattr(s, name).offset) for name, _ in s._fields_]
+    buf = (ctypes.c_longlong * (len(want) + 64))()
+    n = lib.cosim_kernel_layout(buf, len(buf))
+    if n != len(want):
+        return f"the C side lists {n} sizes and offsets, ctypes {len(want)}"
+    for (struct, field, mine), theirs in zip(want, buf):
+        if mine != theirs:
+            return f"{struct}.{field} is at {theirs} in C and at {mine} in ctypes"
+    return None
 
 
 def load_library():
-    """Compile (once per source version) and load the kernel."""
+    """Compile (once per source, compiler, flags and machine), load and check the kernel."""
     global _lib
     if _lib is not None:
         return _lib
-    out = _library_path()
+    cc = _compiler()
+    out = _library_path(cc)
     if not out.exists():
-        from .build import c_compiler
-        cc = c_compiler()
         if cc is None:
-            raise BadInput("the compiled master loop needs a C compiler (cc/gcc); install one or "
-                           "set simulation.engine = \"python\"")
+            raise BadInput("the compiled master loop needs a C compiler (cc/gcc/clang, or CC); "
+                           "install one or set simulation.engine = \"python\"")
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_suffix(f".{os.getpid()}.tmp")
-        proc = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(tmp), str(_SRC), "-lm"],
+        proc = subprocess.run([cc, *CFLAGS, "-o", str(tmp), str(_SRC), "-lm"],
                               capture_output=True, text=True)
         if proc.returncode != 0:
             raise BadInput(f"compiling the master loop {_SRC} failed: {proc.stderr.strip()[:400]}")
         os.replace(tmp, out)
     lib = ctypes.CDLL(str(out))
+    lib.cosim_kernel_layout.restype = ctypes.c_longlong
+    lib.cosim_kernel_layout.argtypes = [ctypes.POINTER(ctypes.c_longlong), ctypes.c_int]
+    bad = layout_mismatch(lib)
+    if bad:
+        raise BadInput(f"the compiled master loop {out.name} does not match cosim.kernel: {bad}")
     f = lib.cosim_kernel_run
     f.restype = ctypes.c_longlong
-    f.argtypes = [ctypes.POINTER(KPlant), ctypes.c_int, ctypes.POINTER(KLink), ctypes.c_int,
-                  ctypes.c_longlong, ctypes.c_longlong, ctypes.c_longlong, ctypes.c_double, ctypes.c_double,
-                  ctypes.c_longlong, ctypes.c_int, ctypes.POINTER(ctypes.c_int),
-                  ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double), ctypes.c_longlong,
-                  ctypes.POINTER(KResult)]
+    f.argtypes = [ctypes.POINTER(KModel), ctypes.c_longlong, ctypes.c_longlong, ctypes.POINTER(KResult)]
     _lib = lib
     return lib
 
 
-def eligible(plan) -> tuple[bool, str]:
-    """Whether the compiled loop can run this plan, and why not."""
+def _delay_ticks(link) -> int | None:
+    """Ticks of a network link's constant delay, or None (another delay model)."""
+    from .link import ConstantDelay
+    return link.delay.ticks if isinstance(link.delay, ConstantDelay) else None
+
+
+def eligible(plan, hosts=(), network=None) -> tuple[bool, str]:
+    """Whether the compiled loop can run this plan (with these controller hosts and this
+    network), and the first reason why not."""
     sim = plan.scenario.simulation
     if sim.engine == "python":
         return False, "simulation.engine = python"
-    if plan.controllers:
-        return False, "controllers run in Python"
+    why = _plant_reason(plan) or _controller_reason(plan, hosts) or _link_reason(plan, network)
+    if why:
+        return False, why
+    if sim.engine == "auto":
+        if not can_load():
+            return False, "no C compiler (cc/gcc/clang, or CC) to compile the master loop"
+        try:
+            load_library()
+        except (BadInput, OSError) as exc:
+            return False, str(exc)
+    return True, ""
+
+
+def _plant_reason(plan) -> str | None:
     if plan.scenario.input:
-        return False, "input tables are applied in Python"
-    if sim.algorithm != "jacobi":
-        return False, "Gauss-Seidel runs in Python"
+        return "input tables are applied in Python"
+    if plan.scenario.simulation.algorithm != "jacobi":
+        return "Gauss-Seidel runs in Python"
+    if plan.loops:
+        return "algebraic loops are solved in Python"
     if any(p.interface != "cs" for p in plan.plants):
-        return False, "Model-Exchange plants are integrated in Python"
+        return "Model-Exchange plants are integrated in Python"
     if any(p.period != plan.step for p in plan.plants):
-        return False, "multi-rate plants run in Python"
+        return "multi-rate plants run in Python"
     for p in plan.plants:
         used = p.outputs + p.inputs
         if p.text_outputs or any(p.elements[n].type.name not in ("Real", "Float64")
                                  or p.elements[n].size != 1 for n in used):
-            return False, (f"plant {p.name} has variables that are not Float64 scalars "
-                           "(typed I/O runs in Python)")
-    from . import scenario as sc
+            return (f"plant {p.name} has variables that are not Float64 scalars "
+                    "(typed I/O runs in Python)")
+    return None
+
+
+def _controller_reason(plan, hosts) -> str | None:
+    from .host import InProcessHost
+    from .kernel_laws import NotCompiled, law_params, port_reason
+    if plan.controllers and len(hosts) != len(plan.controllers):
+        return "controllers run in Python"
+    for c, host in zip(plan.controllers, hosts):
+        if type(host) is not InProcessHost:
+            return f"controller {c.name} runs in its own process"
+        rt = host.runtime
+        if rt.transforms:
+            return f"controller {c.name} has a scattering block (runs in Python)"
+        try:
+            law_params(c.name, rt.controller)
+        except NotCompiled as exc:
+            return str(exc)
+        if c.period % plan.step:
+            return f"controller {c.name} has a period that is not a multiple of the step"
+        why = port_reason(c.name, rt)
+        if why:
+            return why
+    return None
+
+
+def _link_reason(plan, network) -> str | None:
     for l in plan.links:
-        d = l.delay
+        if l.src.kind == "controller" and l.dst.kind == "controller":
+            return f"link {l.name} joins two controllers"
+        if l.size > MAX_VALUES:
+            return f"link {l.name} carries more than {MAX_VALUES} values"
         if l.loss is not None or l.windows is not None:
-            return False, f"link {l.name} has loss or a schedule"
+            return f"link {l.name} has loss or a schedule"
         if l.send is not None:
-            return False, f"link {l.name} has a send trigger"
-        if l.size > 64:
-            return False, f"link {l.name} carries more than 64 values"
-        if d is None:
+            return f"link {l.name} has a send trigger"
+        if network is None:
+            why = _delay_spec_reason(plan, l)
+            if why:
+                return why
             continue
-        if isinstance(d, sc.ConstantDelaySpec):
-            d = d.delay
-        if not isinstance(d, (int, float)):
-            return False, f"link {l.name} has a random or time-varying delay"
-        if plan.clock.exact(float(d), l.name) % plan.step:
-            return False, f"link {l.name} has a delay that is not a whole number of steps"
-    if sim.engine == "auto" and not can_load():
-        return False, "no C compiler (cc/gcc/clang, or CC) to compile the master loop"
-    return True, ""
+        nl = network.links[l.index]
+        if nl.windows is not None:
+            return f"link {l.name} has a switching schedule"
+        if nl.trigger is not None:
+            return f"link {l.name} has a send trigger"
+        if nl.medium is not None or nl.node is not None:
+            return f"link {l.name} runs over a shared medium or a node"
+        if type(nl.loss).__name__ != "NoLoss":
+            return f"link {l.name} has a loss model"
+        ticks = _delay_ticks(nl)
+        if ticks is None:
+            return f"link {l.name} has a random or time-varying delay"
+        if ticks % plan.step:
+            return f"link {l.name} has a delay that is not a whole number of steps"
+        if l.dst.kind == "controller" and l.dst.names == ["y"] and ticks and \
+                nl.initial_history == "none":
+            return f"link {l.name} leaves a controller's own output y absent"
+    return None
+
+
+def _delay_spec_reason(plan, l) -> str | None:
+    """The delay of a plan's link, before a network is built."""
+    from . import scenario as sc
+    d = l.delay.delay if isinstance(l.delay, sc.ConstantDelaySpec) else l.delay
+    if d is not None and not isinstance(d, (int, float)):
+        return f"link {l.name} has a random or time-varying delay"
+    if d is not None and plan.clock.exact(float(d), l.name) % plan.step:
+        return f"link {l.name} has a delay that is not a whole number of steps"
+    return None
+
+
+def _ptr(a: np.ndarray, ctype=ctypes.c_double):
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
 
 
 class CompiledLoop:
-    """Binds the plants and links of a master to the kernel's structures."""
+    """Binds the plants, links and controllers of a master to the kernel's structures."""
 
     def __init__(self, master):
         self.m = master
-        plan = master.plan
         self.lib = load_library()
-        np_ = len(master.plants)
-        self.P = (KPlant * np_)()
-        self._keep = []
-        for i, plant in enumerate(master.plants):
+        self._keep: list = []
+        self._bind_plants()
+        self._bind_controllers()
+        self._bind_links()
+        self._bind_record()
+
+    def _arr(self, values, dtype=float) -> np.ndarray:
+        a = np.ascontiguousarray(np.array(values, dtype=dtype))
+        self._keep.append(a)
+        return a
+
+    def _bind_plants(self) -> None:
+        m, plan = self.m, self.m.plan
+        self.P = (KPlant * len(m.plants))()
+        self.outs = []
+        for i, plant in enumerate(m.plants):
             h = plant.raw_handles()
             spec = plan.plants[i]
-            out_vr = [spec.elements[n].var.valueReference for n in spec.outputs]
-            vr = (ctypes.c_uint * len(out_vr))(*out_vr)
-            out = np.zeros(len(out_vr))
-            self._keep += [vr, out]
+            vr = self._arr([spec.elements[n].var.valueReference for n in spec.outputs], np.uint32)
+            out = self._arr(np.zeros(len(vr)))
+            self.outs.append(out)
             self.P[i] = KPlant(h["kind"], h["component"], h["do_step"], h["get"], h["set"],
-                               len(out_vr), vr, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-                               plan.plants[i].period)
-        self.outs = [self._keep[2 * i + 1] for i in range(np_)]
-        links = [l for l in plan.links]
-        self.L = (KLink * len(links))()
-        self.rings = []
-        from . import scenario as sc
-        for n, l in enumerate(links):
-            d = l.delay.delay if isinstance(l.delay, sc.ConstantDelaySpec) else (l.delay or 0.0)
-            dticks = plan.clock.exact(float(d), l.name)
+                               len(vr), _ptr(vr, ctypes.c_uint), _ptr(out), spec.period)
+
+    def _bind_controllers(self) -> None:
+        from .kernel_laws import law_params
+        m, plan = self.m, self.m.plan
+        self.C = (KCtrl * max(len(plan.controllers), 1))()
+        self.ctrl_out = []            # per controller: {port: (offset, size)}, out buffer
+        for j, c in enumerate(plan.controllers):
+            rt = m.hosts[j].runtime
+            p = law_params(c.name, rt.controller)
+            ports, at = {}, 0
+            for name in rt.out_names:
+                ports[name] = (at, rt.out_ports[name].size)
+                at += rt.out_ports[name].size
+            out = self._arr(np.zeros(at))
+            for name, (o, n) in ports.items():       # what the tick-0 step returned
+                out[o:o + n] = m.ctrl_values[j][name]
+            self.ctrl_out.append((ports, out))
+            nbr = [k for k, s in enumerate(c.slots) if s.port == "nbr"]
+            y_slot = next(k for k, s in enumerate(c.slots) if s.port == "y")
+            nbr_link = self._arr([m.slot_links[j][k] for k in nbr], np.int32)
+            nbr_w = self._arr([c.slots[k].weight for k in nbr])
+            port_at = self._arr([o for o, _ in ports.values()], np.int32)
+            gain = p.pop("gain", None)
+            gt = self._arr(gain[0] if gain else [0.0])
+            gv = self._arr(gain[1] if gain else [0.0])
+            self.C[j] = KCtrl(period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
+                              n_nbr=len(nbr), nbr_link=_ptr(nbr_link, ctypes.c_int), nbr_w=_ptr(nbr_w),
+                              n_out=at, out=_ptr(out), n_ports=len(ports),
+                              port_at=_ptr(port_at, ctypes.c_int), n_gain=len(gain[0]) if gain else 0,
+                              gain_t=_ptr(gt), gain_v=_ptr(gv), **p)
+
+    def _bind_links(self) -> None:
+        m, plan = self.m, self.m.plan
+        self.links = plan.links
+        self.L = (KLink * max(len(self.links), 1))()
+        for l in self.links:
+            net = m.net.links[l.index]
+            dticks = _delay_ticks(net)
             slots = dticks // plan.step
-            src = master.pidx[l.src.component]
-            dst = master.pidx[l.dst.component]
-            pos = (ctypes.c_int * l.size)(*[plan.plants[src].outputs.index(v) for v in l.src.names])
-            dspec = plan.plants[dst]
-            vrs = (ctypes.c_uint * l.size)(*[dspec.elements[dspec.inputs[k]].var.valueReference
-                                             for k in master.plant_in[l.index][1]])
-            ring = np.zeros(max(slots, 1) * l.size)
-            # the tick-0 message went into the Python network; move it into the ring
-            for due, sent, value in master.net.in_flight(l.index):
-                ring[(sent // plan.step) % max(slots, 1) * l.size:][: l.size] = value
-            self._keep += [pos, vrs]
-            self.rings.append(ring)
-            self.L[n] = KLink(src, dst, l.size, pos, vrs, dticks,
-                              ring.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), slots, 0)
-        self.links = links
-        cols = master.rec_plant
-        self.nrec = len(cols)
-        self.rec_plant = (ctypes.c_int * max(self.nrec, 1))(*[p for _, p, _ in cols])
-        self.rec_pos = (ctypes.c_int * max(self.nrec, 1))(*[q for _, _, q in cols])
+            if l.src.kind == "plant":
+                src, src_kind = m.pidx[l.src.component], END_PLANT
+                pos = [plan.plants[src].outputs.index(v) for v in l.src.names]
+            else:
+                src, src_kind = m.cidx[l.src.component], END_CONTROLLER
+                o, n = self.ctrl_out[src][0][l.src.names[0]]
+                pos = list(range(o, o + n))
+            if l.dst.kind == "plant":
+                dst, dst_kind = m.pidx[l.dst.component], END_PLANT
+                dspec = plan.plants[dst]
+                vrs = [dspec.elements[dspec.inputs[k]].var.valueReference for k in m.plant_in[l.index][1]]
+            else:
+                dst, dst_kind, vrs = m.cidx[l.dst.component], END_CONTROLLER, [0]
+            ring = self._arr(np.zeros(max(slots, 1) * l.size))
+            full = self._arr(np.zeros(max(slots, 1)), np.int32)
+            # the tick-0 messages went into the Python network; move them into the ring
+            for _, sent, value in m.net.in_flight(l.index):
+                i = (sent // plan.step) % slots
+                ring[i * l.size:(i + 1) * l.size] = value
+                full[i] = 1
+            held = self._arr(np.zeros(l.size) if net.held is None else net.held)
+            pos_a, vr_a = self._arr(pos, np.int32), self._arr(vrs, np.uint32)
+            self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, _ptr(pos_a, ctypes.c_int),
+                                    _ptr(vr_a, ctypes.c_uint), dticks, _ptr(ring), _ptr(full, ctypes.c_int),
+                                    slots, _ptr(held), int(net.held is not None), 0, 0)
+
+    def _bind_record(self) -> None:
+        m = self.m
+        cols = {col: (END_PLANT, p, q) for col, p, q in m.rec_plant}
+        for col, j, port, elem in m.rec_ctrl:
+            cols[col] = (END_CONTROLLER, j, self.ctrl_out[j][0][port][0] + elem)
+        self.ncol = len(cols)
+        order = [cols[c] for c in range(1, self.ncol + 1)]
+        self.col_kind, self.col_src, self.col_pos = (self._arr([o[i] for o in order] or [0], np.int32)
+                                                     for i in range(3))
 
     def run(self, tick0: int, nsteps: int, rows_cap: int, progress=None) -> tuple[int, int]:
         """Run nsteps steps from tick0 in chunks; rows go to the recorder. Returns
         (last tick reached, plant steps)."""
         m = self.m
         plan = m.plan
-        buf = np.zeros((rows_cap, self.nrec + 1))
+        buf = np.zeros((rows_cap, self.ncol + 1))
+        model = KModel(self.P, len(m.plants), self.L, len(self.links), self.C, len(plan.controllers),
+                       plan.step, plan.start_time, plan.clock.tick, m.record_every, self.ncol,
+                       _ptr(self.col_kind, ctypes.c_int), _ptr(self.col_src, ctypes.c_int),
+                       _ptr(self.col_pos, ctypes.c_int), _ptr(buf), rows_cap)
         res = KResult()
         tick = tick0
         plant_steps = 0
-        rec_every = m.record_every
         # bounded chunks: Ctrl-C, SIGTERM and the progress bar are served between them
-        chunk = max(1, min((rows_cap * rec_every) // plan.step, 100_000))
+        chunk = max(1, min((rows_cap * m.record_every) // plan.step, 100_000))
         done = 0
-        while done < nsteps:
-            if m.stop_requested:
-                break
-            n = min(chunk, nsteps - done)
-            rows = self.lib.cosim_kernel_run(
-                self.P, len(m.plants), self.L, len(self.links), tick, n, plan.step, plan.start_time, plan.clock.tick,
-                rec_every, self.nrec, self.rec_plant, self.rec_pos,
-                buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), rows_cap, ctypes.byref(res))
-            if rows:
-                m.rec.append_block(buf[:rows])
-            if res.code:
-                self._fail(res)
-            for p in plan.plants:     # steps at ticks in [tick, res.tick) that are multiples of period
-                plant_steps += -(-res.tick // p.period) - -(-tick // p.period)
-            tick = res.tick
-            done += n
-            if progress is not None:
-                progress(tick)
-        for i, o in enumerate(self.outs):
-            m.outputs[i] = o.copy()
-        self._settle_stats(tick0, tick)
+        try:
+            while done < nsteps:
+                if m.stop_requested:
+                    break
+                n = min(chunk, nsteps - done)
+                rows = self.lib.cosim_kernel_run(ctypes.byref(model), tick, n, ctypes.byref(res))
+                if rows:
+                    m.rec.append_block(buf[:rows])
+                if res.code:
+                    self._fail(res)
+                for p in plan.plants:     # steps at ticks in [tick, res.tick) that are multiples of period
+                    plant_steps += -(-res.tick // p.period) - -(-tick // p.period)
+                tick = res.tick
+                done += n
+                if progress is not None:
+                    progress(tick)
+        finally:
+            self._hand_back()
         return tick, plant_steps
 
-    def _settle_stats(self, tick0: int, tick: int) -> None:
-        """The kernel does not count messages; every step sends one per link."""
-        step = self.m.plan.step
-        for n, l in enumerate(self.links):
-            k = self.L[n]
-            arrived = max(0, tick // step + 1 - k.slots) - max(0, tick0 // step + 1 - k.slots)
-            self.m.net.account_stretch(l.index, (tick - tick0) // step, arrived, k.delay)
+    def _hand_back(self) -> None:
+        """Outputs, controller values and link statistics back to the master and network."""
+        m = self.m
+        for i, o in enumerate(self.outs):
+            m.outputs[i] = o.copy()
+        for j, (ports, out) in enumerate(self.ctrl_out):
+            m.ctrl_values[j] = {name: out[o:o + n].copy() for name, (o, n) in ports.items()}
+        for l in self.links:
+            k = self.L[l.index]
+            m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
+            k.sent = k.delivered = 0
 
     def _fail(self, res: KResult):
         m = self.m
-        plant = m.plants[res.plant]
         t = m.at(res.tick)
+        if res.code == 4:          # the runtime's own check names the controller and output
+            ports, out = self.ctrl_out[res.plant]
+            m.hosts[res.plant].runtime._check(t, {name: out[o:o + n].copy()
+                                                  for name, (o, n) in ports.items()})
+        plant = m.plants[res.plant]
         if res.code == 2:
             var = plant.outputs[res.index]
             raise plant.fail(f"output {var!r} is {float(self.outs[res.plant][res.index])}", t, var)
@@ -242,4 +451,4 @@ class CompiledLoop:
         raise plant.fail(f"the FMU returned status {res.status} in the compiled loop", t)
 
 
-__all__ = ["CompiledLoop", "eligible", "load_library", "RunFailure"]
+__all__ = ["CompiledLoop", "eligible", "load_library", "layout_mismatch", "RunFailure"]

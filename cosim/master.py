@@ -63,7 +63,7 @@ class Master:
         self.record_every = plan.scenario.simulation.record_every * plan.step
         self.stop_requested = False
         from .kernel import eligible
-        self.use_kernel, self.engine_note = eligible(plan)
+        self.use_kernel, self.engine_note = eligible(plan, hosts, network)
         if plan.scenario.simulation.engine == "compiled" and not self.use_kernel:
             from .errors import BadInput
             raise BadInput(f"simulation.engine = \"compiled\" is not possible here: {self.engine_note}")
