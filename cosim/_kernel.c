@@ -71,7 +71,8 @@ typedef struct {
     const double *gain_t, *gain_v;
 } KCtrl;
 
-enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4 };
+enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_GET_ERROR = 5,
+       K_SET_ERROR = 6 };   /* K_FMU_ERROR: the doStep call */
 
 typedef struct {
     int code;
@@ -265,7 +266,7 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
         for (int i = 0; i < m->np; i++) {
             KPlant *p = &P[i];
             int st = plant_read(p);
-            if (st > 1) FAIL(K_FMU_ERROR, i, st);
+            if (st > 1) FAIL(K_GET_ERROR, i, st);
             for (int j = 0; j < p->n_out; j++)
                 if (!isfinite(p->out[j])) { res->index = j; FAIL(K_NAN, i, 0); }
         }
@@ -274,7 +275,7 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             KLink *q = &L[l];
             int st = link_deliver(m, q, sstep);
             if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
-            if (st > 1) FAIL(K_FMU_ERROR, q->dst, st);
+            if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }
         /* controllers due at k, then their outputs are sent */
         for (int c = 0; c < m->nc; c++) {
@@ -287,7 +288,7 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             KLink *q = &L[l];
             if (q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
             int st = link_send(m, q, sstep, m->C[q->src].out);
-            if (st > 1) FAIL(K_FMU_ERROR, q->dst, st);
+            if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }
         if (k % m->record_every == 0 && rows < m->rec_cap) {
             double *row = m->rec + (size_t)(rows * (m->ncol + 1));

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import BadInput, RunFailure
+from .fmi_io import status_name
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -118,10 +119,10 @@ def can_load() -> bool:
     return _lib is not None or _compiler() is not None or _library_path(None).exists()
 
 
-def layout_mismatch(lib, structs=SHARED) -> str | None:
+def layout_mismatch(lib, structs=None) -> str | None:
     """Compare the C side's sizeof/offsetof of each shared structure with ctypes'."""
     want = []
-    for s in structs:
+    for s in structs or SHARED:
         want.append((s.__name__, "sizeof", ctypes.sizeof(s)))
         want += [(s.__name__, name, getattr(s, name).offset) for name, _ in s._fields_]
     buf = (ctypes.c_longlong * (len(want) + 64))()
@@ -420,14 +421,15 @@ class CompiledLoop:
                 if progress is not None:
                     progress(tick)
         finally:
-            self._hand_back()
+            self._hand_back(res.tick if res.code else tick)
         return tick, plant_steps
 
-    def _hand_back(self) -> None:
+    def _hand_back(self, tick: int) -> None:
         """Outputs, controller values and link statistics back to the master and network."""
         m = self.m
         for i, o in enumerate(self.outs):
             m.outputs[i] = o.copy()
+        self._plant_times(tick)
         for j, (ports, out) in enumerate(self.ctrl_out):
             m.ctrl_values[j] = {name: out[o:o + n].copy() for name, (o, n) in ports.items()}
         for l in self.links:
@@ -435,7 +437,15 @@ class CompiledLoop:
             m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
             k.sent = k.delivered = 0
 
+    def _plant_times(self, tick: int) -> None:
+        """The plants' own clocks as their do_step leaves them: t_k + h of the last step."""
+        m = self.m
+        for plant, spec in zip(m.plants, m.plan.plants):
+            if tick >= spec.period:
+                plant.time = m.at(tick - spec.period) + m.plan.clock.time(spec.period)
+
     def _fail(self, res: KResult):
+        """The error the Python loop raises for the same failure, from the kernel's code."""
         m = self.m
         t = m.at(res.tick)
         if res.code == 4:          # the runtime's own check names the controller and output
@@ -443,12 +453,18 @@ class CompiledLoop:
             m.hosts[res.plant].runtime._check(t, {name: out[o:o + n].copy()
                                                   for name, (o, n) in ports.items()})
         plant = m.plants[res.plant]
+        fmi = self.P[res.plant].kind
         if res.code == 2:
             var = plant.outputs[res.index]
             raise plant.fail(f"output {var!r} is {float(self.outs[res.plant][res.index])}", t, var)
         if res.code == 3:
             raise plant.fail("the FMU asked to terminate the simulation", t)
-        raise plant.fail(f"the FMU returned status {res.status} in the compiled loop", t)
+        if res.code == 1:
+            raise plant.fail(f"fmi{fmi}DoStep returned {status_name(res.status)}", t)
+        # a get/set after the step, at the end of the plant's step
+        self._plant_times(res.tick)
+        call = f"fmi{fmi}{'Get' if res.code == 5 else 'Set'}{'Real' if fmi == 2 else 'Float64'}"
+        raise plant.fail(f"{call} returned {status_name(res.status)}", plant.time)
 
 
 __all__ = ["CompiledLoop", "eligible", "load_library", "layout_mismatch", "RunFailure"]
