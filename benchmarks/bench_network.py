@@ -1,0 +1,228 @@
+"""Networked loop cost: a delayed Kuramoto ring in cosim against the same model in numpy.
+
+N phase_oscillator FMUs (θ̇ = ω + u, FMI 2 CS) on a ring, the built-in `kuramoto` law
+u_i = (K/N) Σ_j sin(θ_j(t − T) − θ_i) with T = 0.1 s on every edge (initial history
+hold_initial), step 1 ms, 2 s simulated. Side by side in one invocation:
+
+  cosim (compiled)   engine "compiled": plants, delays and the law in cosim/_kernel.c
+  cosim (python)     engine "python": the Python master loop (a shorter run, --python-stop)
+  numpy              the same model written by hand as a vectorized numpy loop (a ring
+                     buffer of past phases, one RK4 step of the constant-input phase
+                     equation per step, as the FMU integrates it)
+
+Figures are µs per agent-step (wall time of the stepping loop / (N × steps)), best of
+--repeat, and the ratios to numpy; max |Δθ| compares cosim's final phases with numpy's.
+`--profile` shows where the time of one step goes (cProfile of the Python loop; for the
+compiled loop the split between FMU calls, links and the law from runs that leave parts
+out). `--memory` measures the peak RSS of a 10⁶-step run of 100 agents against 10⁵ steps.
+
+    python benchmarks/bench_network.py [--sizes 10,100,1000] [--repeat 3] [--profile] [--memory]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+K, DELAY, STEP = 1.0, 0.1, 0.001
+
+
+def omegas(n: int) -> np.ndarray:
+    return 1.0 + 0.2 * np.sin(np.arange(1, n + 1))
+
+
+def thetas(n: int) -> np.ndarray:
+    return 0.5 * np.cos(1.7 * np.arange(1, n + 1))
+
+
+def ring_scenario(n: int, stop: float, engine: str, record_every: int, controllers: bool = True,
+                  delay: float = DELAY) -> str:
+    fl = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"
+    text = f"""
+    [simulation]
+    stop_time = {stop!r}
+    step = {STEP!r}
+    engine = "{engine}"
+    record_every = {record_every}
+
+    [agents]
+    n = {n}
+    output = "theta"
+    input = "u"
+
+    [agents.plant]
+    fmu = "phase_oscillator"
+    parameters = {{ omega = {fl(omegas(n))} }}
+    start = {{ theta = {fl(thetas(n))} }}
+
+    [agents.controller]
+    plugin = "kuramoto"
+    parameters = {{ K = {K!r} }}
+
+    [agents.graph]
+    topology = "ring"
+    delay = {delay!r}
+    """
+    if not controllers:     # the plants alone, each fed by its ring neighbour (profile split)
+        parts = [f"""
+        [simulation]
+        stop_time = {stop!r}
+        step = {STEP!r}
+        engine = "{engine}"
+        record_every = {record_every}
+        """]
+        for i in range(1, n + 1):
+            parts.append(f'[[plant]]\nname = "p{i}"\nfmu = "phase_oscillator"\n')
+        if delay is not None:
+            for i in range(1, n + 1):
+                parts.append(f'[[connection]]\nfrom = "p{i}.theta"\nto = "p{i % n + 1}.u"\ndelay = {delay!r}\n')
+        return textwrap.dedent(parts[0]) + "\n".join(parts[1:])
+    return textwrap.dedent(text)
+
+
+def run_cosim(text: str) -> tuple[float, dict]:
+    """(loop wall time, run.json) of one run; the final row's phases in run['final']."""
+    import pyarrow.parquet as pq
+    from cosim.run import run_scenario
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "ring.toml"
+        path.write_text(text)
+        res = run_scenario(path, Path(d) / "out", plots=False)
+        assert res.status == "complete", res.run["error"]
+        table = pq.read_table(Path(d) / "out" / "results.parquet")
+        names = [c for c in table.column_names if c.endswith(".theta")]
+        res.run["final"] = np.array([table.column(c)[-1].as_py() for c in names])
+        return res.run["loop_wall_s"], res.run
+
+
+def run_numpy(n: int, steps: int) -> tuple[float, np.ndarray]:
+    """The hand-written model: (wall time, final phases)."""
+    w, th = omegas(n), thetas(n).copy()
+    d = round(DELAY / STEP)
+    hist = np.empty((d, n))          # phases sent at the last d steps, by send step mod d
+    th0 = th.copy()                  # hold_initial: the value at t = 0 until the first arrival
+    g = K / n
+    left, right = np.roll(np.arange(n), 1), np.roll(np.arange(n), -1)
+    t0 = time.perf_counter()
+    for k in range(steps + 1):
+        held = hist[k % d] if k >= d else th0      # sent at k − d, arrives now
+        u = g * (np.sin(held[left] - th) + np.sin(held[right] - th))
+        hist[k % d] = th
+        if k == steps:
+            break
+        f = w + u                           # RK4 of θ̇ = ω + u with u held over the step
+        th = th + STEP / 6.0 * (f + 2.0 * f + 2.0 * f + f)
+    return time.perf_counter() - t0, th
+
+
+def per_agent_step_us(wall: float, n: int, steps: int) -> float:
+    return wall / (n * steps) * 1e6
+
+
+def profile(n: int, stop: float) -> None:
+    import cProfile
+    import pstats
+    from cosim.run import run_scenario
+    steps = round(stop / STEP)
+    print(f"\nprofile of one step, N = {n}, {steps} steps")
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "ring.toml"
+        path.write_text(ring_scenario(n, stop, "python", 100))
+        pr = cProfile.Profile()
+        pr.enable()
+        run_scenario(path, Path(d) / "out", plots=False)
+        pr.disable()
+        st = pstats.Stats(pr)
+        total = st.total_tt
+        print(f"  Python loop (cProfile, {total / steps * 1e6:.0f} µs per step incl. profiling "
+              "overhead), top functions by own time:")
+        rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:10]
+        for (file, line, fn), (cc, nc, tt, ct, _) in rows:
+            print(f"    {tt / total * 100:5.1f} %  {tt / steps * 1e6:7.1f} µs/step  {Path(file).name}:{fn}")
+    parts = {}
+    for name, text in (("plants (doStep + get + set of u)", ring_scenario(n, stop, "compiled", 100, False, 0.0)),
+                       ("+ delayed links", ring_scenario(n, stop, "compiled", 100, False, DELAY)),
+                       ("+ kuramoto controllers (whole loop)", ring_scenario(n, stop, "compiled", 100))):
+        parts[name] = min(run_cosim(text)[0] for _ in range(3)) / steps * 1e6
+    print("  compiled loop, µs per step (best of 3) as parts are added:")
+    prev = 0.0
+    for name, us in parts.items():
+        print(f"    {us:8.1f} µs/step  (+{us - prev:7.1f})  {name}")
+        prev = us
+
+
+def peak_memory(n: int, steps: int) -> float:
+    """Max RSS (MiB) of a child process running the ring of n agents for `steps` steps."""
+    code = textwrap.dedent(f"""
+        import resource, sys, tempfile
+        from pathlib import Path
+        sys.path.insert(0, {str(HERE)!r})
+        from bench_network import ring_scenario
+        from cosim.run import run_scenario
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "m.toml"
+            p.write_text(ring_scenario({n}, {steps * STEP!r}, "compiled", 100))
+            r = run_scenario(p, Path(d) / "o", plots=False)
+            assert r.status == "complete", r.run["error"]
+        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="10,100,1000")
+    ap.add_argument("--stop", type=float, default=2.0)
+    ap.add_argument("--python-stop", type=float, default=0.2,
+                    help="simulated seconds of the (slow) Python-loop run")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--memory", action="store_true")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
+    print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
+          f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")
+    print(f"{'N':>5} {'compiled':>9} {'python':>8} {'numpy':>7} {'compiled/numpy':>15} "
+          f"{'python/numpy':>13} {'max |Δθ|':>9}")
+    rows = []
+    for n in [int(x) for x in args.sizes.split(",")]:
+        best = {"compiled": np.inf, "python": np.inf, "numpy": np.inf}
+        for _ in range(args.repeat):
+            wall, run = run_cosim(ring_scenario(n, args.stop, "compiled", 100))
+            assert run["engine"] == "compiled", run["engine_reason"]
+            best["compiled"] = min(best["compiled"], per_agent_step_us(wall, n, steps))
+            wall, _ = run_cosim(ring_scenario(n, args.python_stop, "python", 100))
+            best["python"] = min(best["python"], per_agent_step_us(wall, n, psteps))
+            wall, th = run_numpy(n, steps)
+            best["numpy"] = min(best["numpy"], per_agent_step_us(wall, n, steps))
+        dth = float(np.max(np.abs(run["final"] - th)))
+        row = {"n": n, **best, "compiled_over_numpy": best["compiled"] / best["numpy"],
+               "python_over_numpy": best["python"] / best["numpy"], "max_dtheta": dth}
+        rows.append(row)
+        print(f"{n:>5} {best['compiled']:>9.3f} {best['python']:>8.2f} {best['numpy']:>7.3f} "
+              f"{row['compiled_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× {dth:>9.1e}")
+    result = {"ring": rows}
+    if args.profile:
+        profile(100, 0.2)
+    if args.memory:
+        small, big = peak_memory(100, 100_000), peak_memory(100, 1_000_000)
+        result["memory_mib"] = {"1e5_steps": small, "1e6_steps": big}
+        print(f"\npeak RSS, 100 agents, recorded every 100 steps: 10⁵ steps {small:.0f} MiB, "
+              f"10⁶ steps {big:.0f} MiB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
