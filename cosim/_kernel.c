@@ -49,7 +49,8 @@ typedef struct {
     long long sent, delivered;   /* messages in this stretch (the network's statistics) */
 } KLink;
 
-enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4 };
+enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
+       LAW_SPRING_CHI = 5 };     /* nonlinear_sync with the dynamic spring-damper χ */
 enum { CHI_LINEAR = 0, CHI_TANH = 1, CHI_SIN = 2, CHI_SATURATION = 3, CHI_CUBIC = 4 };
 
 typedef struct {
@@ -69,6 +70,11 @@ typedef struct {
     int chi;
     int n_gain;            /* output_sync: K(t) held from t_i ("previous"); 0: constant K */
     const double *gain_t, *gain_v;
+    double h;              /* spring-damper χ: step; K stiffness, B the midpoint damping */
+    double *z;             /* n_nbr spring states, by slot */
+    int *seen;             /* n_nbr: the edge has delivered once */
+    int *order;            /* slots in the order first seen (the order Vc sums them) */
+    int n_seen;
 } KCtrl;
 
 enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_GET_ERROR = 5,
@@ -111,7 +117,8 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
         F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
         F(KCtrl, limit), F(KCtrl, B), F(KCtrl, N), F(KCtrl, chi), F(KCtrl, n_gain),
-        F(KCtrl, gain_t), F(KCtrl, gain_v),
+        F(KCtrl, gain_t), F(KCtrl, gain_v), F(KCtrl, h), F(KCtrl, z), F(KCtrl, seen),
+        F(KCtrl, order), F(KCtrl, n_seen),
         sizeof(KResult), F(KResult, code), F(KResult, plant), F(KResult, index), F(KResult, tick),
         F(KResult, status),
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
@@ -194,8 +201,31 @@ static double gain_at(const KCtrl *c, double t) {
 }
 
 /* One step of a coupling law, as its Python step computes it (controllers/*.py). */
-static void law_step(const KCtrl *c, const KLink *L, double t) {
+/* nonlinear_sync's spring-damper χ, scalar outputs: u = Σ w (K z + B' e), then the
+ * storage Vc = Σ w ½ K z² of every edge seen, then z += h e */
+static void spring_chi_step(KCtrl *c, const KLink *L) {
+    double y = L[c->y_link].held[0], u = 0.0, vc = 0.0;
+    for (int k = 0; k < c->n_nbr; k++) {
+        const KLink *q = &L[c->nbr_link[k]];
+        if (!q->has_held) continue;
+        if (!c->seen[k]) { c->seen[k] = 1; c->order[c->n_seen++] = k; }
+        u += c->nbr_w[k] * (c->K * c->z[k] + c->B * (q->held[0] - y));
+    }
+    for (int i = 0; i < c->n_seen; i++) {
+        int k = c->order[i];
+        vc += c->nbr_w[k] * 0.5 * c->K * (c->z[k] * c->z[k]);
+    }
+    for (int k = 0; k < c->n_nbr; k++) {
+        const KLink *q = &L[c->nbr_link[k]];
+        if (q->has_held) c->z[k] += c->h * (q->held[0] - y);
+    }
+    c->out[0] = u;
+    c->out[1] = vc;
+}
+
+static void law_step(KCtrl *c, const KLink *L, double t) {
     const double *y = L[c->y_link].held;
+    if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L); return; }
     int d = c->d, present = 0;
     for (int k = 0; k < c->n_nbr; k++) present += L[c->nbr_link[k]].has_held;
     double *u = c->out;                       /* port u comes first */

@@ -57,7 +57,8 @@ class KCtrl(ctypes.Structure):
                 ("port_at", P_int), ("K", ctypes.c_double), ("sigma", ctypes.c_double),
                 ("a", ctypes.c_double), ("limit", ctypes.c_double), ("B", ctypes.c_double),
                 ("N", ctypes.c_int), ("chi", ctypes.c_int), ("n_gain", ctypes.c_int),
-                ("gain_t", P_dbl), ("gain_v", P_dbl)]
+                ("gain_t", P_dbl), ("gain_v", P_dbl), ("h", ctypes.c_double), ("z", P_dbl),
+                ("seen", P_int), ("order", P_int), ("n_seen", ctypes.c_int)]
 
 
 class KResult(ctypes.Structure):
@@ -315,7 +316,7 @@ class CompiledLoop:
                                len(vr), _ptr(vr, ctypes.c_uint), _ptr(out), spec.period)
 
     def _bind_controllers(self) -> None:
-        from .kernel_laws import law_params
+        from .kernel_laws import LAW_SPRING_CHI, edge_state, law_params
         m, plan = self.m, self.m.plan
         self.C = (KCtrl * max(len(plan.controllers), 1))()
         self.ctrl_out = []            # per controller: {port: (offset, size)}, out buffer
@@ -338,7 +339,13 @@ class CompiledLoop:
             gain = p.pop("gain", None)
             gt = self._arr(gain[0] if gain else [0.0])
             gv = self._arr(gain[1] if gain else [0.0])
-            self.C[j] = KCtrl(period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
+            nn = max(len(nbr), 1)
+            z, seen, order = edge_state(rt) if p["law"] == LAW_SPRING_CHI else ([0.0], [0], [])
+            z = self._arr(z if len(nbr) else [0.0])
+            seen = self._arr(seen if len(nbr) else [0], np.int32)
+            order_a = self._arr(list(order) + [0] * (nn - len(order)), np.int32)
+            self.C[j] = KCtrl(z=_ptr(z), seen=_ptr(seen, ctypes.c_int), order=_ptr(order_a, ctypes.c_int),
+                              n_seen=len(order), period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
                               n_nbr=len(nbr), nbr_link=_ptr(nbr_link, ctypes.c_int), nbr_w=_ptr(nbr_w),
                               n_out=at, out=_ptr(out), n_ports=len(ports),
                               port_at=_ptr(port_at, ctypes.c_int), n_gain=len(gain[0]) if gain else 0,

@@ -80,6 +80,9 @@ LAWS = {
     "nonlinear_linear": ("nonlinear_sync", '{ chi = "linear", K = 1.2 }'),
     "nonlinear_sin": ("nonlinear_sync", '{ chi = "sin", K = 2.0, a = 1.7 }'),
     "nonlinear_saturation": ("nonlinear_sync", '{ chi = "saturation", K = 2.0, limit = 0.6 }'),
+    "nonlinear_spring_z0": ("nonlinear_sync", '{ chi = "spring_damper", K = 2.0, B = 0.3, z0 = 0.1 }'),
+    "nonlinear_spring_x0": ("nonlinear_sync", '{ chi = "spring_damper", K = 3.0, B = 0.1, '
+                            'x0 = { "1" = 0.5, "2" = -1.0, "3" = 0.25, "4" = 2.0 } }'),
 }
 # (topology, initial history, delay): every history, delays 0, one step and many steps,
 # ring and complete graph
