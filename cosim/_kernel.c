@@ -50,7 +50,8 @@ typedef struct {
 } KLink;
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
-       LAW_SPRING_CHI = 5 };     /* nonlinear_sync with the dynamic spring-damper χ */
+       LAW_SPRING_CHI = 5,       /* nonlinear_sync with the dynamic spring-damper χ */
+       LAW_TRACKING = 6 };       /* delayed_tracking of point masses */
 enum { CHI_LINEAR = 0, CHI_TANH = 1, CHI_SIN = 2, CHI_SATURATION = 3, CHI_CUBIC = 4 };
 
 typedef struct {
@@ -75,6 +76,8 @@ typedef struct {
     int *seen;             /* n_nbr: the edge has delivered once */
     int *order;            /* slots in the order first seen (the order Vc sums them) */
     int n_seen;
+    double lam, mass;      /* delayed_tracking: λ of r = q̇ + λ q, the point mass m */
+    int exact;             /* 1: the zero-order-hold feedback, 0: the continuous-time one */
 } KCtrl;
 
 enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_GET_ERROR = 5,
@@ -118,7 +121,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
         F(KCtrl, limit), F(KCtrl, B), F(KCtrl, N), F(KCtrl, chi), F(KCtrl, n_gain),
         F(KCtrl, gain_t), F(KCtrl, gain_v), F(KCtrl, h), F(KCtrl, z), F(KCtrl, seen),
-        F(KCtrl, order), F(KCtrl, n_seen),
+        F(KCtrl, order), F(KCtrl, n_seen), F(KCtrl, lam), F(KCtrl, mass), F(KCtrl, exact),
         sizeof(KResult), F(KResult, code), F(KResult, plant), F(KResult, index), F(KResult, tick),
         F(KResult, status),
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
@@ -223,9 +226,31 @@ static void spring_chi_step(KCtrl *c, const KLink *L) {
     c->out[1] = vc;
 }
 
+/* delayed_tracking of a point mass, y = [q, q̇]: τ̄ = K Σ w (r_j − r), r = q̇ + λ q, and the
+ * preliminary feedback; outputs u = τ, r, ubar = τ̄, Vr = ½ m r² */
+static void tracking_step(KCtrl *c, const KLink *L) {
+    const double *y = L[c->y_link].held;
+    double lam = c->lam, r = y[1] + lam * y[0], acc = 0.0;
+    int present = 0;
+    for (int k = 0; k < c->n_nbr; k++) {
+        const KLink *q = &L[c->nbr_link[k]];
+        if (!q->has_held) continue;
+        present++;
+        acc += c->nbr_w[k] * ((q->held[1] + lam * q->held[0]) - r);
+    }
+    double tbar = present ? c->K * acc : 0.0;
+    double tau = c->exact ? (tbar - lam * c->mass * y[1]) / (1.0 + 0.5 * lam * c->h)
+                          : tbar - lam * c->mass * y[1];
+    c->out[0] = tau;
+    c->out[1] = r;
+    c->out[2] = tbar;
+    c->out[3] = 0.5 * c->mass * (r * r);
+}
+
 static void law_step(KCtrl *c, const KLink *L, double t) {
     const double *y = L[c->y_link].held;
     if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L); return; }
+    if (c->law == LAW_TRACKING) { tracking_step(c, L); return; }
     int d = c->d, present = 0;
     for (int k = 0; k < c->n_nbr; k++) present += L[c->nbr_link[k]].has_held;
     double *u = c->out;                       /* port u comes first */

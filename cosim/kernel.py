@@ -58,7 +58,8 @@ class KCtrl(ctypes.Structure):
                 ("a", ctypes.c_double), ("limit", ctypes.c_double), ("B", ctypes.c_double),
                 ("N", ctypes.c_int), ("chi", ctypes.c_int), ("n_gain", ctypes.c_int),
                 ("gain_t", P_dbl), ("gain_v", P_dbl), ("h", ctypes.c_double), ("z", P_dbl),
-                ("seen", P_int), ("order", P_int), ("n_seen", ctypes.c_int)]
+                ("seen", P_int), ("order", P_int), ("n_seen", ctypes.c_int), ("lam", ctypes.c_double),
+                ("mass", ctypes.c_double), ("exact", ctypes.c_int)]
 
 
 class KResult(ctypes.Structure):

@@ -5,6 +5,9 @@ that class, not a subclass that may override `step`) whose Python step the C cod
 `_kernel.c` reproduces operation for operation. `law_params` returns the law's fields of
 the kernel's KCtrl structure, or raises `NotCompiled` naming why it stays in Python.
 
+delayed_tracking is compiled for point masses with one coordinate (y = [q, q̇]), where its
+storage ½ m r @ r is ½ m r²; the arm2 model's matrices run in Python.
+
 The dynamic spring-damper χ of nonlinear_sync is compiled for scalar outputs: its
 storage sums z @ z, which numpy hands to BLAS (ddot, fused multiply-adds in an order
 of the library's choosing) for vectors, and which is z·z for one value.
@@ -19,14 +22,16 @@ from __future__ import annotations
 import numpy as np
 
 from .controllers._common import GainSchedule, edge_key, vec
+from .controllers.delayed_tracking import DelayedTracking
 from .controllers.kuramoto import Kuramoto
 from .controllers.nonlinear_sync import NonlinearSync
 from .controllers.output_sync import OutputSync
 from .controllers.spring_damper import SpringDamper
 
-LAW_KURAMOTO, LAW_OUTPUT_SYNC, LAW_NONLINEAR, LAW_SPRING_DAMPER, LAW_SPRING_CHI = 1, 2, 3, 4, 5
+LAW_KURAMOTO, LAW_OUTPUT_SYNC, LAW_NONLINEAR, LAW_SPRING_DAMPER, LAW_SPRING_CHI, LAW_TRACKING = range(1, 7)
 CHI_CODES = {"linear": 0, "sin": 2, "saturation": 3}     # tanh = 1, cubic = 4: not compiled
-OUT_PORTS = {Kuramoto: ["u"], OutputSync: ["u"], NonlinearSync: ["u", "Vc"], SpringDamper: ["u"]}
+OUT_PORTS = {Kuramoto: ["u"], OutputSync: ["u"], NonlinearSync: ["u", "Vc"], SpringDamper: ["u"],
+             DelayedTracking: ["u", "r", "ubar", "Vr"]}
 
 
 class NotCompiled(Exception):
@@ -45,6 +50,11 @@ def law_params(name: str, law) -> dict:
         return {"law": LAW_OUTPUT_SYNC, "sigma": law.sigma, **_gain(name, law.K)}
     if cls is SpringDamper:
         return {"law": LAW_SPRING_DAMPER, "K": law.K, "B": law.B}
+    if cls is DelayedTracking:
+        if law.arm:
+            raise NotCompiled(f"controller {name}: delayed_tracking of arm2 runs in Python")
+        return {"law": LAW_TRACKING, "K": law.K, "lam": law.lam, "mass": law.m, "h": law.h,
+                "exact": int(law.exact)}
     if law.dynamic:        # K: stiffness, B: the midpoint damping B + K h / 2
         return {"law": LAW_SPRING_CHI, "K": law.Ks, "B": law.Beff, "h": law.h}
     chi = law.chi
@@ -85,6 +95,10 @@ def port_reason(name: str, runtime) -> str | None:
             edge_state(runtime)
         except ValueError as exc:       # e.g. x0 without an agent: the Python loop reports it
             return f"controller {name}: {exc}"
+    if cls is DelayedTracking:
+        if d != 2:
+            return f"controller {name}: delayed_tracking compiles for one point-mass coordinate [q, dq]"
+        return None
     u = d // 2 if cls is SpringDamper else d
     if runtime.in_ports["nbr"].size != d or runtime.out_ports["u"].size != u:
         return f"controller {name} has port sizes the compiled law does not take"

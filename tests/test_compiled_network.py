@@ -153,10 +153,24 @@ delay = {delay}
 """
 
 
+TRACKING = SPRING.replace('plugin = "spring_damper"\nparameters = {{ K = 3.0, B = 0.5 }}',
+                          'plugin = "delayed_tracking"\nparameters = {{ m = [1.0, 2.0, 0.5], lam = 1.5, '
+                          'K = 2.0, sampling = "{sampling}" }}')
+
+
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
 def test_spring_damper_same_bytes_as_python_loop(tmp_path, case):
     topology, history, delay = case
     assert_same(*both_engines(tmp_path, SPRING, topology=topology, history=history, delay=delay))
+
+
+@pytest.mark.parametrize("sampling", ["exact", "continuous"])
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
+def test_delayed_tracking_same_bytes_as_python_loop(tmp_path, case, sampling):
+    topology, history, delay = case
+    assert TRACKING != SPRING
+    assert_same(*both_engines(tmp_path, TRACKING, topology=topology, history=history, delay=delay,
+                              sampling=sampling))
 
 
 @pytest.mark.parametrize("law,params,output", [
