@@ -134,20 +134,30 @@ def profile(n: int, stop: float) -> None:
     from cosim.run import run_scenario
     steps = round(stop / STEP)
     print(f"\nprofile of one step, N = {n}, {steps} steps")
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "ring.toml"
-        path.write_text(ring_scenario(n, stop, "python", 100))
-        pr = cProfile.Profile()
+    from cosim.master import Master
+    pr = cProfile.Profile()
+    loop = Master.run
+
+    def profiled(self):             # the stepping loop only, not the set-up and the results
         pr.enable()
-        run_scenario(path, Path(d) / "out", plots=False)
-        pr.disable()
-        st = pstats.Stats(pr)
-        total = st.total_tt
-        print(f"  Python loop (cProfile, {total / steps * 1e6:.0f} µs per step incl. profiling "
-              "overhead), top functions by own time:")
-        rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:10]
-        for (file, line, fn), (cc, nc, tt, ct, _) in rows:
-            print(f"    {tt / total * 100:5.1f} %  {tt / steps * 1e6:7.1f} µs/step  {Path(file).name}:{fn}")
+        try:
+            return loop(self)
+        finally:
+            pr.disable()
+    Master.run = profiled
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "ring.toml"
+            path.write_text(ring_scenario(n, stop, "python", 100))
+            run_scenario(path, Path(d) / "out", plots=False)
+    finally:
+        Master.run = loop
+    st = pstats.Stats(pr)
+    total = st.total_tt
+    print(f"  Python loop: {total / steps * 1e6:.0f} µs per step under cProfile (which inflates "
+          "it ~3×); top functions by own time:")
+    for (file, _, fn), (_, _, tt, _, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:12]:
+        print(f"    {tt / total * 100:5.1f} %  {Path(file).name}:{fn}")
     parts = {}
     for name, text in (("plants (doStep + get + set of u)", ring_scenario(n, stop, "compiled", 100, False, 0.0)),
                        ("+ delayed links", ring_scenario(n, stop, "compiled", 100, False, DELAY)),

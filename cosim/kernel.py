@@ -282,45 +282,47 @@ def _delay_spec_reason(plan, l) -> str | None:
     return None
 
 
-def _ptr(a: np.ndarray, ctype=ctypes.c_double):
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
+def _ints(values: list, ctype=ctypes.c_int):
+    """A C array of the values (at least one element, so that it has an address)."""
+    return (ctype * max(len(values), 1))(*values)
+
+
+def _doubles(values: list):
+    return (ctypes.c_double * max(len(values), 1))(*values)
 
 
 class CompiledLoop:
-    """Binds the plants, links and controllers of a master to the kernel's structures."""
+    """Binds the plants, links and controllers of a master to the kernel's structures
+    (ctypes arrays: thousands of links bind in milliseconds)."""
 
     def __init__(self, master):
         self.m = master
         self.lib = load_library()
-        self._keep: list = []
         self._bind_plants()
         self._bind_controllers()
         self._bind_links()
         self._bind_record()
 
-    def _arr(self, values, dtype=float) -> np.ndarray:
-        a = np.ascontiguousarray(np.array(values, dtype=dtype))
-        self._keep.append(a)
-        return a
-
     def _bind_plants(self) -> None:
         m, plan = self.m, self.m.plan
         self.P = (KPlant * len(m.plants))()
-        self.outs = []
+        self.outs = []             # numpy views of the plants' output buffers
+        self._keep = []
         for i, plant in enumerate(m.plants):
             h = plant.raw_handles()
             spec = plan.plants[i]
-            vr = self._arr([spec.elements[n].var.valueReference for n in spec.outputs], np.uint32)
-            out = self._arr(np.zeros(len(vr)))
-            self.outs.append(out)
+            vr = _ints([spec.elements[n].var.valueReference for n in spec.outputs], ctypes.c_uint)
+            out = (ctypes.c_double * max(len(vr), 1))()
+            self._keep.append((vr, out))
+            self.outs.append(np.frombuffer(out, dtype=np.float64)[:len(spec.outputs)])
             self.P[i] = KPlant(h["kind"], h["component"], h["do_step"], h["get"], h["set"],
-                               len(vr), _ptr(vr, ctypes.c_uint), _ptr(out), spec.period)
+                               len(spec.outputs), vr, out, spec.period)
 
     def _bind_controllers(self) -> None:
         from .kernel_laws import LAW_SPRING_CHI, edge_state, law_params
         m, plan = self.m, self.m.plan
         self.C = (KCtrl * max(len(plan.controllers), 1))()
-        self.ctrl_out = []            # per controller: {port: (offset, size)}, out buffer
+        self.ctrl_out = []            # per controller: {port: (offset, size)}, numpy view of out
         for j, c in enumerate(plan.controllers):
             rt = m.hosts[j].runtime
             p = law_params(c.name, rt.controller)
@@ -328,29 +330,25 @@ class CompiledLoop:
             for name in rt.out_names:
                 ports[name] = (at, rt.out_ports[name].size)
                 at += rt.out_ports[name].size
-            out = self._arr(np.zeros(at))
-            for name, (o, n) in ports.items():       # what the tick-0 step returned
-                out[o:o + n] = m.ctrl_values[j][name]
-            self.ctrl_out.append((ports, out))
+            # what the tick-0 step returned
+            out = _doubles([v for name in ports for v in m.ctrl_values[j][name].tolist()])
+            self.ctrl_out.append((ports, np.frombuffer(out, dtype=np.float64)[:at]))
             nbr = [k for k, s in enumerate(c.slots) if s.port == "nbr"]
             y_slot = next(k for k, s in enumerate(c.slots) if s.port == "y")
-            nbr_link = self._arr([m.slot_links[j][k] for k in nbr], np.int32)
-            nbr_w = self._arr([c.slots[k].weight for k in nbr])
-            port_at = self._arr([o for o, _ in ports.values()], np.int32)
-            gain = p.pop("gain", None)
-            gt = self._arr(gain[0] if gain else [0.0])
-            gv = self._arr(gain[1] if gain else [0.0])
-            nn = max(len(nbr), 1)
-            z, seen, order = edge_state(rt) if p["law"] == LAW_SPRING_CHI else ([0.0], [0], [])
-            z = self._arr(z if len(nbr) else [0.0])
-            seen = self._arr(seen if len(nbr) else [0], np.int32)
-            order_a = self._arr(list(order) + [0] * (nn - len(order)), np.int32)
-            self.C[j] = KCtrl(z=_ptr(z), seen=_ptr(seen, ctypes.c_int), order=_ptr(order_a, ctypes.c_int),
-                              n_seen=len(order), period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
-                              n_nbr=len(nbr), nbr_link=_ptr(nbr_link, ctypes.c_int), nbr_w=_ptr(nbr_w),
-                              n_out=at, out=_ptr(out), n_ports=len(ports),
-                              port_at=_ptr(port_at, ctypes.c_int), n_gain=len(gain[0]) if gain else 0,
-                              gain_t=_ptr(gt), gain_v=_ptr(gv), **p)
+            gain = p.pop("gain", None) or ([], [])
+            z, seen, order = edge_state(rt) if p["law"] == LAW_SPRING_CHI else ([], [], [])
+            arrays = dict(nbr_link=_ints([m.slot_links[j][k] for k in nbr]),
+                          nbr_w=_doubles([c.slots[k].weight for k in nbr]), out=out,
+                          port_at=_ints([o for o, _ in ports.values()]),
+                          gain_t=_doubles(np.asarray(gain[0], dtype=float).tolist()),
+                          gain_v=_doubles(np.asarray(gain[1], dtype=float).tolist()),
+                          z=_doubles(np.asarray(z, dtype=float).tolist()),
+                          seen=_ints(np.asarray(seen, dtype=int).tolist()),
+                          order=_ints(list(order) + [0] * (len(nbr) - len(order))))
+            self._keep.append(arrays)
+            self.C[j] = KCtrl(period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
+                              n_nbr=len(nbr), n_out=at, n_ports=len(ports), n_gain=len(gain[0]),
+                              n_seen=len(order), **arrays, **p)
 
     def _bind_links(self) -> None:
         m, plan = self.m, self.m.plan
@@ -372,19 +370,19 @@ class CompiledLoop:
                 dspec = plan.plants[dst]
                 vrs = [dspec.elements[dspec.inputs[k]].var.valueReference for k in m.plant_in[l.index][1]]
             else:
-                dst, dst_kind, vrs = m.cidx[l.dst.component], END_CONTROLLER, [0]
-            ring = self._arr(np.zeros(max(slots, 1) * l.size))
-            full = self._arr(np.zeros(max(slots, 1)), np.int32)
+                dst, dst_kind, vrs = m.cidx[l.dst.component], END_CONTROLLER, []
+            ring = (ctypes.c_double * (max(slots, 1) * l.size))()
+            full = (ctypes.c_int * max(slots, 1))()
             # the tick-0 messages went into the Python network; move them into the ring
             for _, sent, value in m.net.in_flight(l.index):
                 i = (sent // plan.step) % slots
-                ring[i * l.size:(i + 1) * l.size] = value
+                ring[i * l.size:(i + 1) * l.size] = value.tolist()
                 full[i] = 1
-            held = self._arr(np.zeros(l.size) if net.held is None else net.held)
-            pos_a, vr_a = self._arr(pos, np.int32), self._arr(vrs, np.uint32)
-            self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, _ptr(pos_a, ctypes.c_int),
-                                    _ptr(vr_a, ctypes.c_uint), dticks, _ptr(ring), _ptr(full, ctypes.c_int),
-                                    slots, _ptr(held), int(net.held is not None), 0, 0)
+            held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
+            arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full, held)
+            self._keep.append(arrays)
+            self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, arrays[0], arrays[1], dticks,
+                                    ring, full, slots, held, int(net.held is not None), 0, 0)
 
     def _bind_record(self) -> None:
         m = self.m
@@ -393,8 +391,7 @@ class CompiledLoop:
             cols[col] = (END_CONTROLLER, j, self.ctrl_out[j][0][port][0] + elem)
         self.ncol = len(cols)
         order = [cols[c] for c in range(1, self.ncol + 1)]
-        self.col_kind, self.col_src, self.col_pos = (self._arr([o[i] for o in order] or [0], np.int32)
-                                                     for i in range(3))
+        self.col_kind, self.col_src, self.col_pos = (_ints([o[i] for o in order]) for i in range(3))
 
     def run(self, tick0: int, nsteps: int, rows_cap: int, progress=None) -> tuple[int, int]:
         """Run nsteps steps from tick0 in chunks; rows go to the recorder. Returns
@@ -404,8 +401,7 @@ class CompiledLoop:
         buf = np.zeros((rows_cap, self.ncol + 1))
         model = KModel(self.P, len(m.plants), self.L, len(self.links), self.C, len(plan.controllers),
                        plan.step, plan.start_time, plan.clock.tick, m.record_every, self.ncol,
-                       _ptr(self.col_kind, ctypes.c_int), _ptr(self.col_src, ctypes.c_int),
-                       _ptr(self.col_pos, ctypes.c_int), _ptr(buf), rows_cap)
+                       self.col_kind, self.col_src, self.col_pos, buf.ctypes.data_as(P_dbl), rows_cap)
         res = KResult()
         tick = tick0
         plant_steps = 0

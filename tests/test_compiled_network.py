@@ -14,8 +14,7 @@ from cosim import kernel
 from cosim.run import run_scenario
 from scenario_tools import write
 
-# scalar ports: phase oscillators (θ → u)
-OSC = """
+HEAD = """
 [simulation]
 stop_time = {stop}
 step = 0.001
@@ -23,7 +22,20 @@ engine = "{engine}"
 
 [network]
 initial_history = "{history}"
+"""
 
+LAW = """
+[agents.controller]
+plugin = "{law}"
+parameters = {params}
+
+[agents.graph]
+topology = "{topology}"
+delay = {delay}
+"""
+
+# scalar ports: phase oscillators (θ → u)
+OSC = HEAD + """
 [agents]
 n = 4
 output = "theta"
@@ -33,27 +45,10 @@ input = "u"
 fmu = "phase_oscillator"
 parameters = {{ omega = [1.0, -0.7, 0.3, 0.45] }}
 start = {{ theta = [0.1, 1.3, -0.8, 2.9] }}
-
-[agents.controller]
-plugin = "{law}"
-parameters = {params}
-
-[agents.graph]
-topology = "{topology}"
-delay = {delay}
-weight = 0.8
-"""
+""" + LAW + "weight = 0.8\n"
 
 # vector ports: two-link arms (joint velocities → torques)
-ARM = """
-[simulation]
-stop_time = 0.1
-step = 0.001
-engine = "{engine}"
-
-[network]
-initial_history = "{history}"
-
+ARM = HEAD + """
 [agents]
 n = 3
 output = {output}
@@ -63,15 +58,7 @@ input = ["tau1", "tau2"]
 fmu = "arm2"
 parameters = {{ d1 = 1.0, d2 = 1.0, m1 = [1.0, 1.5, 1.2] }}
 start = {{ q1 = [-1.2, -1.9, 0.3], q2 = [0.4, -0.3, 0.1], dq1 = [0.5, 0.0, -0.4], dq2 = [0.0, -0.5, 0.2] }}
-
-[agents.controller]
-plugin = "{law}"
-parameters = {params}
-
-[agents.graph]
-topology = "{topology}"
-delay = {delay}
-"""
+""" + LAW
 
 LAWS = {
     "kuramoto": ("kuramoto", "{ K = 2.5 }"),
@@ -124,15 +111,7 @@ def test_scalar_law_same_bytes_as_python_loop(tmp_path, name, case):
         assert edge["sent"] == 101 and edge["delivered"] == 101 - round(delay / 0.001)
 
 
-SPRING = """
-[simulation]
-stop_time = 0.1
-step = 0.001
-engine = "{engine}"
-
-[network]
-initial_history = "{history}"
-
+SPRING = HEAD + """
 [agents]
 n = 3
 output = ["q", "dq"]
@@ -161,7 +140,7 @@ TRACKING = SPRING.replace('plugin = "spring_damper"\nparameters = {{ K = 3.0, B 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
 def test_spring_damper_same_bytes_as_python_loop(tmp_path, case):
     topology, history, delay = case
-    assert_same(*both_engines(tmp_path, SPRING, topology=topology, history=history, delay=delay))
+    assert_same(*both_engines(tmp_path, SPRING, stop=0.1, topology=topology, history=history, delay=delay))
 
 
 @pytest.mark.parametrize("sampling", ["exact", "continuous"])
@@ -169,7 +148,7 @@ def test_spring_damper_same_bytes_as_python_loop(tmp_path, case):
 def test_delayed_tracking_same_bytes_as_python_loop(tmp_path, case, sampling):
     topology, history, delay = case
     assert TRACKING != SPRING
-    assert_same(*both_engines(tmp_path, TRACKING, topology=topology, history=history, delay=delay,
+    assert_same(*both_engines(tmp_path, TRACKING, stop=0.1, topology=topology, history=history, delay=delay,
                               sampling=sampling))
 
 
@@ -181,7 +160,7 @@ def test_delayed_tracking_same_bytes_as_python_loop(tmp_path, case, sampling):
 ])
 def test_vector_ports_same_bytes_as_python_loop(tmp_path, law, params, output):
     for i, (topology, history, delay) in enumerate([("complete", "none", 0.005), ("ring", "zero", 0.0)]):
-        py, cc = both_engines(tmp_path / str(i), ARM, law=law, params=params, output=output,
+        py, cc = both_engines(tmp_path / str(i), ARM, stop=0.1, law=law, params=params, output=output,
                               topology=topology, history=history, delay=delay)
         assert_same(py, cc)
 
