@@ -46,6 +46,7 @@ def thetas(n: int) -> np.ndarray:
 
 def ring_scenario(n: int, stop: float, engine: str, record_every: int, controllers: bool = True,
                   delay: float = DELAY) -> str:
+    """The ring; without controllers each plant's θ feeds its neighbour's u (profile parts)."""
     fl = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"
     text = f"""
     [simulation]
@@ -72,7 +73,7 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
     topology = "ring"
     delay = {delay!r}
     """
-    if not controllers:     # the plants alone, each fed by its ring neighbour (profile split)
+    if not controllers:
         parts = [f"""
         [simulation]
         stop_time = {stop!r}
@@ -82,9 +83,8 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
         """]
         for i in range(1, n + 1):
             parts.append(f'[[plant]]\nname = "p{i}"\nfmu = "phase_oscillator"\n')
-        if delay is not None:
-            for i in range(1, n + 1):
-                parts.append(f'[[connection]]\nfrom = "p{i}.theta"\nto = "p{i % n + 1}.u"\ndelay = {delay!r}\n')
+        for i in range(1, n + 1):
+            parts.append(f'[[connection]]\nfrom = "p{i}.theta"\nto = "p{i % n + 1}.u"\ndelay = {delay!r}\n')
         return textwrap.dedent(parts[0]) + "\n".join(parts[1:])
     return textwrap.dedent(text)
 
@@ -159,11 +159,15 @@ def profile(n: int, stop: float) -> None:
     for (file, _, fn), (_, _, tt, _, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:12]:
         print(f"    {tt / total * 100:5.1f} %  {Path(file).name}:{fn}")
     parts = {}
-    for name, text in (("plants (doStep + get + set of u)", ring_scenario(n, stop, "compiled", 100, False, 0.0)),
-                       ("+ delayed links", ring_scenario(n, stop, "compiled", 100, False, DELAY)),
-                       ("+ kuramoto controllers (whole loop)", ring_scenario(n, stop, "compiled", 100))):
-        parts[name] = min(run_cosim(text)[0] for _ in range(3)) / steps * 1e6
-    print("  compiled loop, µs per step (best of 3) as parts are added:")
+    long = 10 * stop
+    for name, a in (("plants (doStep, get, set of u)", (False, 0.0)),
+                    ("+ delayed links", (False, DELAY)),
+                    ("+ kuramoto controllers (whole loop)", (True, DELAY))):
+        walls = [min(run_cosim(ring_scenario(n, t, "compiled", 100, a[0], a[1]))[0] for _ in range(3))
+                 for t in (stop, long)]
+        parts[name] = (walls[1] - walls[0]) / round((long - stop) / STEP) * 1e6
+    print(f"  compiled loop, µs per step (runs of {long:g} s less runs of {stop:g} s, best of 3) as "
+          "parts are added:")
     prev = 0.0
     for name, us in parts.items():
         print(f"    {us:8.1f} µs/step  (+{us - prev:7.1f})  {name}")
@@ -203,25 +207,33 @@ def main() -> None:
     steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
     print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
           f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")
-    print(f"{'N':>5} {'compiled':>9} {'python':>8} {'numpy':>7} {'compiled/numpy':>15} "
-          f"{'python/numpy':>13} {'max |Δθ|':>9}")
+    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'set-up':>7} {'python':>8} {'numpy':>7} "
+          f"{'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'max |Δθ|':>9}")
     rows = []
     for n in [int(x) for x in args.sizes.split(",")]:
-        best = {"compiled": np.inf, "python": np.inf, "numpy": np.inf}
+        best = {"compiled": np.inf, "compiled_short": np.inf, "python": np.inf, "numpy": np.inf}
         for _ in range(args.repeat):
             wall, run = run_cosim(ring_scenario(n, args.stop, "compiled", 100))
             assert run["engine"] == "compiled", run["engine_reason"]
-            best["compiled"] = min(best["compiled"], per_agent_step_us(wall, n, steps))
-            wall, _ = run_cosim(ring_scenario(n, args.python_stop, "python", 100))
-            best["python"] = min(best["python"], per_agent_step_us(wall, n, psteps))
+            best["compiled"] = min(best["compiled"], wall)
+            best["compiled_short"] = min(best["compiled_short"],
+                                         run_cosim(ring_scenario(n, args.python_stop, "compiled", 100))[0])
+            best["python"] = min(best["python"], run_cosim(ring_scenario(n, args.python_stop, "python", 100))[0])
             wall, th = run_numpy(n, steps)
-            best["numpy"] = min(best["numpy"], per_agent_step_us(wall, n, steps))
+            best["numpy"] = min(best["numpy"], wall)
         dth = float(np.max(np.abs(run["final"] - th)))
-        row = {"n": n, **best, "compiled_over_numpy": best["compiled"] / best["numpy"],
-               "python_over_numpy": best["python"] / best["numpy"], "max_dtheta": dth}
+        # the stepping itself: the long run less the short one (tick 0 in Python, binding)
+        step_us = (best["compiled"] - best["compiled_short"]) / (n * (steps - psteps)) * 1e6
+        row = {"n": n, "compiled": per_agent_step_us(best["compiled"], n, steps), "compiled_per_step": step_us,
+               "setup_s": best["compiled_short"] - step_us * 1e-6 * n * psteps,
+               "python": per_agent_step_us(best["python"], n, psteps),
+               "numpy": per_agent_step_us(best["numpy"], n, steps), "max_dtheta": dth}
+        for k in ("compiled", "compiled_per_step", "python"):
+            row[f"{k}_over_numpy"] = row[k] / row["numpy"]
         rows.append(row)
-        print(f"{n:>5} {best['compiled']:>9.3f} {best['python']:>8.2f} {best['numpy']:>7.3f} "
-              f"{row['compiled_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× {dth:>9.1e}")
+        print(f"{n:>5} {row['compiled']:>9.3f} {step_us:>9.3f} {row['setup_s']:>6.2f}s {row['python']:>8.2f} "
+              f"{row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× "
+              f"{row['compiled_per_step_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× {dth:>9.1e}")
     result = {"ring": rows}
     if args.profile:
         profile(100, 0.2)
