@@ -10,8 +10,10 @@ hold_initial), step 1 ms, 2 s simulated. Side by side in one invocation:
                      buffer of past phases, one RK4 step of the constant-input phase
                      equation per step, as the FMU integrates it)
 
-Figures are µs per agent-step (wall time of the stepping loop / (N × steps)), best of
---repeat, and the ratios to numpy; max |Δθ| compares cosim's final phases with numpy's.
+Figures are µs per agent-step (wall time / (N × steps)), best of --repeat, and the ratios
+to numpy: for cosim the whole stepping loop (`loop_wall_s`: tick 0 in Python, binding the
+compiled loop, the steps) and, for the compiled loop, its steps alone ("per step", the
+wall time of `CompiledLoop.run`) with the rest as "set-up"; max |Δθ| compares cosim's final phases with numpy's.
 `--profile` shows where the time of one step goes (cProfile of the Python loop; for the
 compiled loop the split between FMU calls, links and the law from runs that leave parts
 out). `--memory` measures the peak RSS of a 10⁶-step run of 100 agents against 10⁵ steps.
@@ -89,14 +91,34 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
     return textwrap.dedent(text)
 
 
+STEPPING = [0.0]     # wall time of the compiled loop's stepping in the last run
+
+
+def _timed_stepping():
+    """Time CompiledLoop.run (everything after tick 0 and the binding) of each run."""
+    from cosim.kernel import CompiledLoop
+    run = CompiledLoop.run
+
+    def timed(self, *args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return run(self, *args, **kwargs)
+        finally:
+            STEPPING[0] = time.perf_counter() - t
+    CompiledLoop.run = timed
+
+
 def run_cosim(text: str) -> tuple[float, dict]:
-    """(loop wall time, run.json) of one run; the final row's phases in run['final']."""
+    """(loop wall time, run.json) of one run; the final row's phases in run['final'], the
+    compiled stepping's wall time in run['stepping_s']."""
     import pyarrow.parquet as pq
     from cosim.run import run_scenario
+    STEPPING[0] = 0.0
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "ring.toml"
         path.write_text(text)
         res = run_scenario(path, Path(d) / "out", plots=False)
+        res.run["stepping_s"] = STEPPING[0]
         assert res.status == "complete", res.run["error"]
         table = pq.read_table(Path(d) / "out" / "results.parquet")
         names = [c for c in table.column_names if c.endswith(".theta")]
@@ -159,15 +181,12 @@ def profile(n: int, stop: float) -> None:
     for (file, _, fn), (_, _, tt, _, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:12]:
         print(f"    {tt / total * 100:5.1f} %  {Path(file).name}:{fn}")
     parts = {}
-    long = 10 * stop
     for name, a in (("plants (doStep, get, set of u)", (False, 0.0)),
                     ("+ delayed links", (False, DELAY)),
                     ("+ kuramoto controllers (whole loop)", (True, DELAY))):
-        walls = [min(run_cosim(ring_scenario(n, t, "compiled", 100, a[0], a[1]))[0] for _ in range(3))
-                 for t in (stop, long)]
-        parts[name] = (walls[1] - walls[0]) / round((long - stop) / STEP) * 1e6
-    print(f"  compiled loop, µs per step (runs of {long:g} s less runs of {stop:g} s, best of 3) as "
-          "parts are added:")
+        parts[name] = min(run_cosim(ring_scenario(n, 10 * stop, "compiled", 100, *a))[1]["stepping_s"]
+                          for _ in range(3)) / (10 * steps) * 1e6
+    print(f"  compiled loop, µs per step of its stepping ({10 * stop:g} s, best of 3) as parts are added:")
     prev = 0.0
     for name, us in parts.items():
         print(f"    {us:8.1f} µs/step  (+{us - prev:7.1f})  {name}")
@@ -204,6 +223,7 @@ def main() -> None:
     ap.add_argument("--memory", action="store_true")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    _timed_stepping()
     steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
     print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
           f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")
@@ -211,21 +231,19 @@ def main() -> None:
           f"{'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'max |Δθ|':>9}")
     rows = []
     for n in [int(x) for x in args.sizes.split(",")]:
-        best = {"compiled": np.inf, "compiled_short": np.inf, "python": np.inf, "numpy": np.inf}
+        best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "numpy": np.inf}
         for _ in range(args.repeat):
             wall, run = run_cosim(ring_scenario(n, args.stop, "compiled", 100))
             assert run["engine"] == "compiled", run["engine_reason"]
             best["compiled"] = min(best["compiled"], wall)
-            best["compiled_short"] = min(best["compiled_short"],
-                                         run_cosim(ring_scenario(n, args.python_stop, "compiled", 100))[0])
+            best["stepping"] = min(best["stepping"], run["stepping_s"])
             best["python"] = min(best["python"], run_cosim(ring_scenario(n, args.python_stop, "python", 100))[0])
             wall, th = run_numpy(n, steps)
             best["numpy"] = min(best["numpy"], wall)
         dth = float(np.max(np.abs(run["final"] - th)))
-        # the stepping itself: the long run less the short one (tick 0 in Python, binding)
-        step_us = (best["compiled"] - best["compiled_short"]) / (n * (steps - psteps)) * 1e6
+        step_us = per_agent_step_us(best["stepping"], n, steps)
         row = {"n": n, "compiled": per_agent_step_us(best["compiled"], n, steps), "compiled_per_step": step_us,
-               "setup_s": best["compiled_short"] - step_us * 1e-6 * n * psteps,
+               "setup_s": best["compiled"] - best["stepping"],
                "python": per_agent_step_us(best["python"], n, psteps),
                "numpy": per_agent_step_us(best["numpy"], n, steps), "max_dtheta": dth}
         for k in ("compiled", "compiled_per_step", "python"):

@@ -183,13 +183,12 @@ def eligible(plan, hosts=(), network=None) -> tuple[bool, str]:
     why = _plant_reason(plan) or _controller_reason(plan, hosts) or _link_reason(plan, network)
     if why:
         return False, why
-    if sim.engine == "auto":
-        if not can_load():
-            return False, "no C compiler (cc/gcc/clang, or CC) to compile the master loop"
-        try:
-            load_library()
-        except (BadInput, OSError) as exc:
-            return False, str(exc)
+    if not can_load():
+        return False, "no C compiler (cc/gcc/clang, or CC) to compile the master loop"
+    try:            # built and checked before the run: a failure is a reason, not a crash
+        load_library()
+    except (BadInput, OSError) as exc:
+        return False, str(exc)
     return True, ""
 
 
