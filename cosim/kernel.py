@@ -26,6 +26,7 @@ import numpy as np
 
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
+from .link import ConstantDelay, NoLoss
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -170,7 +171,6 @@ def load_library():
 
 def _delay_ticks(link) -> int | None:
     """Ticks of a network link's constant delay, or None (another delay model)."""
-    from .link import ConstantDelay
     return link.delay.ticks if isinstance(link.delay, ConstantDelay) else None
 
 
@@ -250,15 +250,11 @@ def _link_reason(plan, network) -> str | None:
             if why:
                 return why
             continue
-        nl = network.links[l.index]
-        if nl.windows is not None:
-            return f"link {l.name} has a switching schedule"
-        if nl.trigger is not None:
-            return f"link {l.name} has a send trigger"
+        nl = network.links[l.index]      # what the network made of it (a graph's loss, buses)
         if nl.medium is not None or nl.node is not None:
             return f"link {l.name} runs over a shared medium or a node"
-        if type(nl.loss).__name__ != "NoLoss":
-            return f"link {l.name} has a loss model"
+        if not isinstance(nl.loss, NoLoss) or nl.windows is not None or nl.trigger is not None:
+            return f"link {l.name} has loss, a schedule or a send trigger"
         ticks = _delay_ticks(nl)
         if ticks is None:
             return f"link {l.name} has a random or time-varying delay"
