@@ -78,6 +78,7 @@ typedef struct {
     int n_seen;
     double lam, mass;      /* delayed_tracking: λ of r = q̇ + λ q, the point mass m */
     int exact;             /* 1: the zero-order-hold feedback, 0: the continuous-time one */
+    int gain_linear;       /* output_sync: K(t) interpolated linearly (as np.interp) */
 } KCtrl;
 
 enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_GET_ERROR = 5,
@@ -122,6 +123,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KCtrl, limit), F(KCtrl, B), F(KCtrl, N), F(KCtrl, chi), F(KCtrl, n_gain),
         F(KCtrl, gain_t), F(KCtrl, gain_v), F(KCtrl, h), F(KCtrl, z), F(KCtrl, seen),
         F(KCtrl, order), F(KCtrl, n_seen), F(KCtrl, lam), F(KCtrl, mass), F(KCtrl, exact),
+        F(KCtrl, gain_linear),
         sizeof(KResult), F(KResult, code), F(KResult, plant), F(KResult, index), F(KResult, tick),
         F(KResult, status),
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
@@ -195,15 +197,29 @@ static double chi(const KCtrl *c, double z) {
     }
 }
 
-/* output_sync's K(t): table values held from their time on, the first before it */
+/* output_sync's K(t): table values held from their time on ("previous", the first before
+ * it), or interpolated as np.interp does: the end values beyond the ends, a value at a
+ * knot, else slope·(t − t_j) + v_j with slope = (v_{j+1} − v_j)/(t_{j+1} − t_j) */
 static double gain_at(const KCtrl *c, double t) {
-    if (c->n_gain == 0) return c->K;
-    int k = 0;
-    while (k < c->n_gain && c->gain_t[k] <= t) k++;
-    return c->gain_v[k > 0 ? k - 1 : 0];
+    int n = c->n_gain;
+    if (n == 0) return c->K;
+    int k = 0;                             /* knots at or before t */
+    while (k < n && c->gain_t[k] <= t) k++;
+    if (!c->gain_linear) return c->gain_v[k > 0 ? k - 1 : 0];
+    if (k == 0) return c->gain_v[0];
+    if (k == n) return c->gain_v[n - 1];
+    int j = k - 1;
+    const double *x = c->gain_t, *v = c->gain_v;
+    if (x[j] == t) return v[j];
+    double slope = (v[j + 1] - v[j]) / (x[j + 1] - x[j]);
+    double r = slope * (t - x[j]) + v[j];
+    if (isnan(r)) {
+        r = slope * (t - x[j + 1]) + v[j + 1];
+        if (isnan(r) && v[j] == v[j + 1]) r = v[j];
+    }
+    return r;
 }
 
-/* One step of a coupling law, as its Python step computes it (controllers/*.py). */
 /* nonlinear_sync's spring-damper χ, scalar outputs: u = Σ w (K z + B' e), then the
  * storage Vc = Σ w ½ K z² of every edge seen, then z += h e */
 static void spring_chi_step(KCtrl *c, const KLink *L) {

@@ -60,7 +60,7 @@ class KCtrl(ctypes.Structure):
                 ("N", ctypes.c_int), ("chi", ctypes.c_int), ("n_gain", ctypes.c_int),
                 ("gain_t", P_dbl), ("gain_v", P_dbl), ("h", ctypes.c_double), ("z", P_dbl),
                 ("seen", P_int), ("order", P_int), ("n_seen", ctypes.c_int), ("lam", ctypes.c_double),
-                ("mass", ctypes.c_double), ("exact", ctypes.c_int)]
+                ("mass", ctypes.c_double), ("exact", ctypes.c_int), ("gain_linear", ctypes.c_int)]
 
 
 class KResult(ctypes.Structure):

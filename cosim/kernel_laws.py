@@ -47,7 +47,7 @@ def law_params(name: str, law) -> dict:
     if cls is Kuramoto:
         return {"law": LAW_KURAMOTO, "K": law.K, "N": law.N or 0}
     if cls is OutputSync:
-        return {"law": LAW_OUTPUT_SYNC, "sigma": law.sigma, **_gain(name, law.K)}
+        return {"law": LAW_OUTPUT_SYNC, "sigma": law.sigma, **_gain(law.K)}
     if cls is SpringDamper:
         return {"law": LAW_SPRING_DAMPER, "K": law.K, "B": law.B}
     if cls is DelayedTracking:
@@ -65,12 +65,11 @@ def law_params(name: str, law) -> dict:
             "limit": chi.limit}
 
 
-def _gain(name: str, K: GainSchedule) -> dict:
+def _gain(K: GainSchedule) -> dict:
+    """A constant K, or the table of K(t) ("previous" or "linear", both in C)."""
     if K.constant is not None:
         return {"K": K.constant, "gain": None}
-    if K.interp != "previous":
-        raise NotCompiled(f"controller {name}: a linearly interpolated gain table runs in Python")
-    return {"K": 0.0, "gain": (K.t, K.v)}
+    return {"K": 0.0, "gain": (K.t, K.v), "gain_linear": int(K.interp == "linear")}
 
 
 def port_reason(name: str, runtime) -> str | None:

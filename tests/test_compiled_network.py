@@ -64,6 +64,8 @@ LAWS = {
     "kuramoto": ("kuramoto", "{ K = 2.5 }"),
     "output_sync": ("output_sync", "{ K = 1.5 }"),
     "output_sync_anti_table": ("output_sync", "{ sigma = -1, K = { t = [0.0, 0.03, 0.07], value = [1.0, 3.0, 0.5] } }"),
+    "output_sync_linear_table": ("output_sync", '{ K = { t = [0.01, 0.03, 0.07], value = [1.0, 3.0, 0.5], '
+                                 'interp = "linear" } }'),
     "nonlinear_linear": ("nonlinear_sync", '{ chi = "linear", K = 1.2 }'),
     "nonlinear_sin": ("nonlinear_sync", '{ chi = "sin", K = 2.0, a = 1.7 }'),
     "nonlinear_saturation": ("nonlinear_sync", '{ chi = "saturation", K = 2.0, limit = 0.6 }'),
