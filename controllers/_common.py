@@ -57,6 +57,14 @@ def nbr_sum(terms: np.ndarray) -> Any:
     return acc
 
 
+def own_rows(port, name: str = "y") -> np.ndarray:
+    """A batch step's own-signal port as (agents × size) floats; every agent needs one."""
+    if not port.present.all():
+        raise ValueError(f"{name}: agents {np.flatnonzero(~port.present).tolist()} (rows) have "
+                         "received no value yet")
+    return np.asarray(port.values, dtype=float)
+
+
 def edge_key(source: str, meta: Mapping[str, Any] | None) -> Any:
     """The key of a neighbour entry for per-edge state: the (src, dst) edge if known."""
     if meta and meta.get("edge") is not None:

@@ -23,7 +23,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import VerdictRule
 
-from ._common import StaticChi, nbr_sum, out, solve_scattering, vec
+from ._common import StaticChi, nbr_sum, out, own_rows, solve_scattering, vec
 
 
 class Kuramoto(Controller):
@@ -33,6 +33,7 @@ class Kuramoto(Controller):
               "nbr": Port("neighbours' phases θ_j", size=0, multi=True)}
     outputs = {"u": Port("phase input u_i", size=0)}
     parameters = {"K": 1.0, "N": 0}
+    batch = True
 
     @classmethod
     def theorems(cls, setting):
@@ -75,6 +76,13 @@ class Kuramoto(Controller):
             w = np.asarray(nbr.weights, dtype=float)
             u = self._gain(len(nbr)) * nbr_sum(w[:, None] * np.sin(vals - th[None, :]))
         return {"u": out(u)}
+
+    def step_batch(self, t, inputs):
+        th = own_rows(inputs["y"])
+        nbr = inputs["nbr"]
+        gain = self.K / (self.N if self.N is not None else nbr.counts + 1.0)
+        terms = nbr.weights[:, None] * np.sin(nbr.values - th[nbr.row])
+        return {"u": np.reshape(gain, (-1, 1)) * nbr.nbr_sum(terms)}
 
     def reconstruct(self, t, s_in, y_own, b, weight=1.0, meta=None, source=None):
         """ŷ with b ŷ + (K/N) w sin(ŷ − θ) = √(2b) s."""

@@ -24,6 +24,31 @@ Value types handed to `step`:
 * a single port that has received nothing yet gives `None` under the initial-history
   convention "none" (otherwise the convention supplies a value).
 
+Vectorized plug-ins (the batch API). A class that sets ``batch = True`` and defines
+``step_batch(self, t, inputs)`` is stepped once per tick for all in-process agents of an
+``[agents]`` block that share it (same class, period, parameters and port sizes; no
+scattering block), instead of once per agent. Its one instance is set up with a `Context`
+whose ``agents`` lists the agent numbers in batch order (row a of every array is agent
+``context.agents[a]``, its controller ``context.controllers[a]``, its plant
+``context.plants[a]``). ``inputs`` maps each input port to (cosim.batch):
+
+* a single port: `SinglePort` — ``values`` (agents × size; float64, int64 or bool by the
+  signal's type) and ``present`` (agents,), False where nothing has arrived yet under the
+  initial history "none" or the link is switched off (that row is 0);
+* a multi port: `MultiPort`, CSR by agent — ``values`` (entries × size), ``weights``
+  (entries,), ``ptr`` (agents + 1,): agent a's entries are ``ptr[a]:ptr[a+1]`` in slot
+  order, the same entries and order its `Neighbours` would have; ``row`` (entries,) the
+  receiving agent's row, ``source`` (entries,) the sending agent's row (−1: not an agent of
+  the batch), ``edge`` (entries,) the connection's index in ``meta`` (one mapping per
+  connection of the block). ``nbr_sum(terms)`` sums per agent in slot order from 0.0, like
+  `controllers._common.nbr_sum`, so a batch step can equal the per-agent step bit for bit;
+  ``dense()`` gives an (agents × agents) view with a mask.
+
+It returns output port → array (agents × size; (agents,) for size 1). `batch_for(params)`
+may refuse batching for some parameters (the per-agent `step` then runs); ``batch = false``
+in ``[agents.controller]`` turns batching off for a scenario. Controllers in their own
+process (``process = true`` over a carrier) always use the per-agent `step`.
+
 Discovery: the entry-point group ``cosim.controllers`` (name → class) or a
 ``"module:Class"`` path; see `load_controller_class`. A ``module`` is looked up like a
 relative FMU path: in the scenario file's folder, then the current folder, then on
@@ -99,6 +124,9 @@ class Context:
     plant: str | None = None
     agent: int | None = None        # 1-based agent number when expanded from [agents]
     n_agents: int | None = None
+    agents: tuple[int, ...] | None = None       # a batch instance: its agents' numbers, in row order
+    controllers: tuple[str, ...] | None = None  # … their controller names
+    plants: tuple[str, ...] | None = None       # … and their plants
 
 
 class Controller:
@@ -140,6 +168,18 @@ class Controller:
 
     def teardown(self) -> None:
         """Called once after the last step, also when the run failed."""
+
+    # -- the batch API: one call per tick for all agents of a block (see module doc) --------
+    batch: ClassVar[bool] = False
+
+    @classmethod
+    def batch_for(cls, params: Mapping[str, Any]) -> bool:
+        """Whether agents with these parameters are stepped by `step_batch`; default `batch`."""
+        return cls.batch
+
+    def step_batch(self, t: float, inputs: dict[str, Any]) -> dict[str, np.ndarray]:
+        """All agents' outputs at time t: port → (agents × size) array (cosim.batch)."""
+        raise NotImplementedError
 
     # -- evidence: what the run's metrics know of this law (cosim.evidence) ---------------
     coupled_output: ClassVar[str | None] = None     # the output the law synchronizes, when

@@ -75,3 +75,36 @@ class InProcessHost(ControllerHost):
 
     def set_state(self, state) -> None:
         self.runtime.controller.set_state(state)
+
+
+class BatchMemberHost(ControllerHost):
+    """One agent of a batch (cosim.batch.BatchGroup): the master keeps talking to every
+    agent, while the group steps them all in one plug-in call at the first `collect`."""
+
+    def __init__(self, group, member: int):
+        self.group = group
+        self.member = member
+        self.name = group.names[member]
+
+    def start(self) -> None:
+        self.group.start()
+
+    def submit(self, tick: int, t: float, delivery: Delivery) -> None:
+        self.group.submit(self.member, t, delivery)
+
+    def collect(self) -> dict[str, np.ndarray]:
+        return self.group.collect(self.member)
+
+    def stop(self) -> None:
+        self.group.stop()
+
+    def get_state(self):
+        """The batch's state is held by its first member; the others carry none."""
+        c = self.group.controller
+        if c is None or not hasattr(c, "get_state"):
+            raise NotImplementedError(f"controller {self.name!r}: its plug-in has no get_state/set_state")
+        return c.get_state() if self.member == 0 else None
+
+    def set_state(self, state) -> None:
+        if self.member == 0:
+            self.group.controller.set_state(state)

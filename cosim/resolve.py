@@ -181,7 +181,7 @@ def expand_agents(sc: Scenario) -> tuple[list[PlantSpec], list[ControllerSpec], 
                                  parameters=pp, start=ps, **shared))
         cp = {k: _per_agent(v, i, n, f"agents.controller.parameters.{k}")
               for k, v in a.controller.parameters.items()}
-        shared = a.controller.model_dump(exclude={"parameters"})
+        shared = a.controller.model_dump(exclude={"parameters", "batch"})
         ctrls.append(_validated(ControllerSpec, f"agents.controller (agent {i + 1})", name=cn[i],
                                 plant=pn[i], parameters=cp, **shared))
         conns.append(_Conn([f"{pn[i]}.{v}" for v in outs], [f"{cn[i]}.y"],

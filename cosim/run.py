@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
+from .batch import batch_hosts
 from .controller import Context
 from .errors import BadInput, RunFailure
 from .host import InProcessHost
@@ -126,13 +127,17 @@ def placement(plan: Plan, carrier: str) -> dict:
             for c in plan.controllers}
 
 
-def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | None]:
+def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | None, list]:
     """Controller hosts: in-process, or remote processes over the carrier (their logs in
-    `<out>/controllers/`)."""
+    `<out>/controllers/`); in-process agents of a vectorized plug-in share a batch
+    (cosim.batch) unless `agents.controller.batch = false`. Returns (hosts, session, batches)."""
     if carrier == "inproc":
-        return [InProcessHost(make_runtime(plan, c)) for c in plan.controllers], None
-    from .remote_host import make_remote_hosts   # noqa: PLC0415 - carriers load only when asked for
-    return make_remote_hosts(plan, carrier, make_runtime, out_dir)
+        hosts, session = [InProcessHost(make_runtime(plan, c)) for c in plan.controllers], None
+    else:
+        from .remote_host import make_remote_hosts   # noqa: PLC0415 - carriers load only when asked for
+        hosts, session = make_remote_hosts(plan, carrier, make_runtime, out_dir)
+    hosts, groups = batch_hosts(hosts, plan.agents is not None and plan.scenario.agents.controller.batch)
+    return hosts, session, groups
 
 
 def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
@@ -168,7 +173,10 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
             plant = make_plant(p)
             plants.append(plant)
             plant.start(plan.start_time)
-        hosts, session = make_hosts(plan, carrier, out_dir)
+        hosts, session, batches = make_hosts(plan, carrier, out_dir)
+        for g in batches:        # run.json says which agents one plug-in call stepped
+            for name in g.names:
+                run["controllers"][name]["batch"] = g.label
         if session is not None:   # where controllers connect, known before the run starts
             run["remote"] = session.describe()
             (out_dir / "run.json").write_text(json.dumps(_jsonable(run), indent=2, default=str))

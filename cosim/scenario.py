@@ -348,6 +348,11 @@ class AgentControllerSpec(_Strict):
     period: PositiveSeconds | None = None
 
 
+class AgentsControllerSpec(AgentControllerSpec):
+    """[agents.controller]: also whether a vectorized plug-in steps all agents in one call."""
+    batch: bool = True
+
+
 class ControllerSpec(AgentControllerSpec):
     name: str
     plant: str | None = None
@@ -648,7 +653,7 @@ class Agents(_Strict):
     """N agents (plant + controller each) coupled over a graph."""
     n: int = Field(ge=1, le=L.MAX_AGENTS)
     plant: AgentPlantSpec
-    controller: AgentControllerSpec
+    controller: AgentsControllerSpec
     output: Union[str, list[str]]
     input: Union[str, list[str]]
     graph: GraphSpec

@@ -1,0 +1,315 @@
+"""Batches: the agents of an [agents] block stepped by one vectorized plug-in call.
+
+The layout of a batch is fixed before the run (`BatchLayout`): every input slot of every
+member gets a *flat* number (member by member, slots in order), and each input port is a
+precomputed index array into that numbering. Per tick `batch_inputs` turns one contiguous
+buffer per port (n_port_slots × size, with a presence mask) into what `step_batch` sees:
+
+    SinglePort  values (A × size)  present (A,)                       one row per agent
+    MultiPort   values (E × size)  weights (E,)  ptr (A+1,)  row (E,)  source (E,)  edge (E,)
+
+A multi port is CSR by agent: the entries of agent a are ptr[a]:ptr[a+1], in slot order,
+only the delivered entries of active links (what `Neighbours` would hold). When every
+entry is present the precomputed arrays are reused and `values` is the port's buffer
+itself; otherwise one boolean selection per array. An array-based master (the compiled
+loop's Python hook) keeps each port's connections in one such buffer and calls
+`batch_inputs` directly; the Python master first gathers the per-agent `Delivery`s
+(`gather`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .errors import RunFailure, traceback_text
+
+_I = np.int64
+
+
+@dataclass
+class SinglePort:
+    values: np.ndarray          # (A, size); a row that is not present is 0
+    present: np.ndarray         # (A,) bool
+
+
+@dataclass
+class MultiPort:
+    values: np.ndarray          # (E, size)
+    weights: np.ndarray         # (E,)
+    ptr: np.ndarray             # (A + 1,): agent a's entries are ptr[a]:ptr[a+1]
+    row: np.ndarray             # (E,) receiving agent's row
+    source: np.ndarray          # (E,) sending agent's row, -1 if not an agent of the batch
+    edge: np.ndarray            # (E,) index of the connection in `meta`
+    meta: tuple                 # one mapping per connection of the block (edge, delay, …)
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Entries per agent (A,)."""
+        return np.diff(self.ptr)
+
+    def nbr_sum(self, terms: np.ndarray) -> np.ndarray:
+        """Per agent Σ_k terms[ptr[a] + k] in slot order from 0.0 (A × …): the same
+        roundings as `controllers._common.nbr_sum` on each agent's entries."""
+        start, counts = self.ptr[:-1], np.diff(self.ptr)
+        acc = np.zeros((len(start),) + terms.shape[1:])
+        for k in range(int(counts.max(initial=0))):
+            has = counts > k
+            if has.all():
+                acc += terms[start + k]
+            else:
+                acc[has] += terms[start[has] + k]
+        return acc
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(values (A × A × size), weights (A × A), mask (A × A)): [i, j] is what agent i
+        holds from agent j. Entries from outside the batch are left out; two connections
+        from the same agent would overwrite each other (the CSR form keeps both)."""
+        a = len(self.ptr) - 1
+        ok = self.source >= 0
+        r, s = self.row[ok], self.source[ok]
+        vals = np.zeros((a, a) + self.values.shape[1:])
+        w = np.zeros((a, a))
+        mask = np.zeros((a, a), dtype=bool)
+        vals[r, s] = self.values[ok]
+        w[r, s] = self.weights[ok]
+        mask[r, s] = True
+        return vals, w, mask
+
+
+@dataclass
+class PortLayout:
+    name: str
+    multi: bool
+    size: int
+    dtype: Any
+    flat: np.ndarray            # flat slot numbers of the port's connections (-1: none)
+    # multi ports only, per connection:
+    row: np.ndarray | None = None
+    source: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    meta: tuple = ()
+    ptr: np.ndarray | None = None
+
+
+class BatchLayout:
+    """The fixed index arrays of one batch: members' slots, in flat numbering, by port."""
+
+    def __init__(self, runtimes: Sequence, plants: Sequence[str | None]):
+        self.n = len(runtimes)
+        first = runtimes[0]
+        offsets = np.cumsum([0] + [len(rt.slots) for rt in runtimes])
+        self.n_slots = int(offsets[-1])
+        row_of_plant = {p: a for a, p in enumerate(plants) if p is not None}
+        self.ports: list[PortLayout] = []
+        for name, port in first.in_ports.items():
+            per_agent = [[offsets[a] + i for i, s in enumerate(rt.slots) if s.port == name]
+                         for a, rt in enumerate(runtimes)]
+            slots = [rt.slots[i - offsets[a]] for a, rt in enumerate(runtimes) for i in per_agent[a]]
+            kind = slots[0].kind if slots else "real"
+            dtype = {"integer": np.int64, "boolean": bool}.get(kind, float)
+            if not port.multi:
+                flat = np.array([idx[0] if idx else -1 for idx in per_agent], dtype=_I)
+                self.ports.append(PortLayout(name, False, port.size, dtype, flat))
+                continue
+            flat = np.array([i for idx in per_agent for i in idx], dtype=_I)
+            row = np.array([a for a, idx in enumerate(per_agent) for _ in idx], dtype=_I)
+            counts = np.array([len(idx) for idx in per_agent], dtype=_I)
+            self.ports.append(PortLayout(
+                name, True, port.size, float, flat, row=row,
+                source=np.array([row_of_plant.get(s.source, -1) for s in slots], dtype=_I),
+                weights=np.array([s.weight for s in slots], dtype=float),
+                meta=tuple(s.meta for s in slots),
+                ptr=np.concatenate([[0], np.cumsum(counts)]).astype(_I)))
+
+
+def gather(layout: BatchLayout, values: Sequence[np.ndarray | None],
+           active: Sequence[bool]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per port, (buffer (n × size), present (n,)) from the flat per-slot values of the
+    members' deliveries (None: nothing delivered yet) and their links' activity."""
+    bufs = {}
+    for p in layout.ports:
+        vals = [values[i] if i >= 0 else None for i in p.flat]
+        ok = [v is not None and active[i] for v, i in zip(vals, p.flat)]
+        if all(ok):
+            buf = np.array(vals, dtype=float).reshape(len(vals), p.size)
+            present = np.ones(len(vals), dtype=bool)
+        else:
+            zero = np.zeros(p.size)
+            buf = np.array([v if o else zero for v, o in zip(vals, ok)],
+                           dtype=float).reshape(len(vals), p.size)
+            present = np.array(ok, dtype=bool)
+        bufs[p.name] = (buf, present)
+    return bufs
+
+
+def batch_inputs(layout: BatchLayout, bufs: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
+    """What `step_batch` sees, from one (buffer, present) pair per port (module doc)."""
+    inputs: dict[str, Any] = {}
+    for p in layout.ports:
+        buf, present = bufs[p.name]
+        if not p.multi:
+            vals = buf if p.dtype is float else buf.astype(p.dtype)
+            inputs[p.name] = SinglePort(vals, present)
+            continue
+        edge = np.arange(len(p.flat), dtype=_I)
+        if present.all():
+            inputs[p.name] = MultiPort(buf, p.weights, p.ptr, p.row, p.source, edge, p.meta)
+            continue
+        row = p.row[present]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=layout.n))]).astype(_I)
+        inputs[p.name] = MultiPort(buf[present], p.weights[present], ptr, row,
+                                   p.source[present], edge[present], p.meta)
+    return inputs
+
+
+class BatchGroup:
+    """One plug-in instance stepping the runtimes of several agents (same class, period,
+    parameters and ports). The members' hosts hand in their deliveries; the first
+    `collect` after all submitted steps the whole batch."""
+
+    def __init__(self, runtimes: Sequence, context):
+        self.runtimes = list(runtimes)
+        self.names = [rt.name for rt in self.runtimes]
+        self.label = context.name
+        self.cls = self.runtimes[0].cls
+        self.context = context
+        self.layout = BatchLayout(self.runtimes, context.plants or [None] * len(self.names))
+        self.out_ports = self.runtimes[0].out_ports
+        self.controller = None
+        self._deliveries: list = [None] * len(self.runtimes)
+        self._results: list | None = None
+        self._t = 0.0
+        self._started = self._stopped = False
+
+    def describe(self) -> str:
+        return f"controllers {self.label} (batch of {self.cls.__name__}, {len(self.names)} agents)"
+
+    def start(self) -> None:
+        if self._started:
+            return
+        self._started = True
+        try:
+            self.controller = self.cls(self.runtimes[0].params)
+            self.controller.context = self.context
+            self.controller.setup(self.context)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - the plug-in's fault
+            raise RunFailure(f"{self.describe()} raised in setup: {type(exc).__name__}: {exc}",
+                             component=self.names[0], traceback=traceback_text(exc)) from exc
+
+    def stop(self) -> None:
+        if self._stopped or self.controller is None:
+            return
+        self._stopped = True
+        try:
+            self.controller.teardown()
+        except Exception:  # noqa: BLE001 - teardown must not mask the run's own status
+            pass
+
+    def submit(self, member: int, t: float, delivery) -> None:
+        self._deliveries[member] = delivery
+        self._t = t
+        self._results = None
+
+    def collect(self, member: int) -> dict[str, np.ndarray]:
+        if self._results is None:
+            self._results = self._step(self._t)
+        return self._results[member]
+
+    def _step(self, t: float) -> list[dict[str, np.ndarray]]:
+        ds = self._deliveries
+        if any(d is None for d in ds):
+            missing = [n for n, d in zip(self.names, ds) if d is None]
+            raise RunFailure(f"{self.describe()}: controllers {missing} are not due at t = {t:g} s "
+                             "with the rest of their batch", component=missing[0], time=t)
+        values = [v for d in ds for v in d.values]
+        active = [a for d in ds for a in d.active]
+        self._deliveries = [None] * len(ds)
+        inputs = batch_inputs(self.layout, gather(self.layout, values, active))
+        try:
+            raw = self.controller.step_batch(t, inputs)
+        except RunFailure:
+            raise
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - the plug-in's fault
+            raise RunFailure(f"{self.describe()} raised at t = {t:g} s: {type(exc).__name__}: {exc}",
+                             component=self.names[0], time=t, traceback=traceback_text(exc)) from exc
+        rows = self._check(t, raw)
+        return [{name: r[a] for name, r in rows.items()} for a in range(len(self.names))]
+
+    def _check(self, t: float, raw: Any) -> dict[str, list[np.ndarray]]:
+        """Output port → one float64 vector per agent, after checking shape and finiteness;
+        a fault names the agent's controller and the port where it can."""
+        n = len(self.names)
+        if not isinstance(raw, Mapping):
+            raise RunFailure(f"{self.describe()}: step_batch returned {type(raw).__name__} at "
+                             f"t = {t:g} s; it must return a dict of output ports",
+                             component=self.names[0], time=t)
+        rows = {}
+        for name, port in self.out_ports.items():
+            if name not in raw:
+                raise RunFailure(f"controller {self.names[0]!r} ({self.describe()}): step_batch did "
+                                 f"not return output {name!r} at t = {t:g} s",
+                                 component=self.names[0], variable=name, time=t)
+            try:
+                arr = np.array(raw[name], dtype=float)      # a copy: the plug-in may reuse its arrays
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise RunFailure(f"{self.describe()}: output {name!r} is not an array of numbers "
+                                 f"at t = {t:g} s ({exc})", component=self.names[0],
+                                 variable=name, time=t) from None
+            if arr.shape == (n,) and port.size == 1:
+                arr = arr.reshape(n, 1)
+            if arr.shape != (n, port.size):
+                raise RunFailure(f"{self.describe()}: output {name!r} has shape {arr.shape} at "
+                                 f"t = {t:g} s; the batch needs ({n}, {port.size}) (agents × "
+                                 "port size)", component=self.names[0], variable=name, time=t)
+            bad = ~np.isfinite(arr).all(axis=1)
+            if bad.any():
+                a = int(np.argmax(bad))
+                raise RunFailure(f"controller {self.names[a]!r} output {name!r} is {arr[a].tolist()} "
+                                 f"(not finite) at t = {t:g} s ({self.describe()})",
+                                 component=self.names[a], variable=name, time=t)
+            rows[name] = list(arr)
+        return rows
+
+
+def batch_key(rt) -> tuple | None:
+    """Runtimes with equal keys may share a batch; None: this one steps alone."""
+    if rt.context.agent is None or rt.transforms or not rt.cls.batch_for(rt.params):
+        return None
+    ports = tuple((n, p.size, p.multi) for n, p in {**rt.in_ports, **rt.out_ports}.items())
+    return (rt.cls, rt.context.step, repr(sorted(rt.params.items())), ports)
+
+
+def batch_context(runtimes: Sequence):
+    """The Context of a batch instance: the block's, with every member's agent number."""
+    from dataclasses import replace
+    ctxs = [rt.context for rt in runtimes]
+    names = tuple(rt.name for rt in runtimes)
+    label = names[0] if len(names) == 1 else f"{names[0]}…{names[-1]}"
+    return replace(ctxs[0], name=label, plant=None, agent=None,
+                   agents=tuple(c.agent for c in ctxs), controllers=names,
+                   plants=tuple(c.plant for c in ctxs))
+
+
+def batch_hosts(hosts: list, enabled: bool = True) -> tuple[list, list[BatchGroup]]:
+    """Replace the in-process hosts of agents that can share a batch (`batch_key`) by the
+    members of one `BatchGroup` each; other hosts (remote ones, plain controllers, plug-ins
+    without the batch API) stay as they are. Returns (hosts, groups)."""
+    from .host import BatchMemberHost, InProcessHost
+    if not enabled:
+        return hosts, []
+    by_key: dict[tuple, list[int]] = {}
+    for j, h in enumerate(hosts):
+        key = batch_key(h.runtime) if type(h) is InProcessHost else None
+        if key is not None:
+            by_key.setdefault(key, []).append(j)
+    out, groups = list(hosts), []
+    for members in by_key.values():
+        runtimes = [hosts[j].runtime for j in members]
+        group = BatchGroup(runtimes, batch_context(runtimes))
+        groups.append(group)
+        for k, j in enumerate(members):
+            out[j] = BatchMemberHost(group, k)
+    return out, groups
