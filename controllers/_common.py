@@ -65,6 +65,14 @@ def own_rows(port, name: str = "y") -> np.ndarray:
     return np.asarray(port.values, dtype=float)
 
 
+def self_dot(rows: np.ndarray) -> np.ndarray:
+    """Per row r @ r (A × d → A), as the per-agent step computes it: one product for d = 1
+    (vectorized), numpy's own dot for each row otherwise (its grouping is numpy's)."""
+    if rows.shape[1] == 1:
+        return rows[:, 0] * rows[:, 0]
+    return np.array([float(r @ r) for r in rows])
+
+
 def edge_key(source: str, meta: Mapping[str, Any] | None) -> Any:
     """The key of a neighbour entry for per-edge state: the (src, dst) edge if known."""
     if meta and meta.get("edge") is not None:

@@ -47,7 +47,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import json_float
 
-from ._common import nbr_sum, out, vec
+from ._common import nbr_sum, out, own_rows, self_dot, vec
 
 ARM2_DEFAULTS = {"m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
                  "I1": 1.0 / 12.0, "I2": 1.0 / 12.0, "g": 9.81, "d1": 0.0, "d2": 0.0}
@@ -81,6 +81,11 @@ class DelayedTracking(Controller):
     parameters = {"model": "point_mass", "lam": 1.0, "K": 1.0, "m": 1.0,
                   "sampling": "exact", "compensate_damping": True, **ARM2_DEFAULTS}
     coupled_output = "r"
+    batch = True
+
+    @classmethod
+    def batch_for(cls, params):
+        return params.get("model", "point_mass") == "point_mass"    # arm2: per agent (M, C, G)
 
     # -- evidence (cosim.evidence) ----------------------------------------------------------
     @classmethod
@@ -178,6 +183,20 @@ class DelayedTracking(Controller):
                              "(output = [\"q\", \"dq\"] or [\"q1\", \"q2\", \"dq1\", \"dq2\"])")
         d = v.size // 2
         return v[:d], v[d:]
+
+    def step_batch(self, t, inputs):
+        y = own_rows(inputs["y"])
+        d = self._split(y[0])[0].size
+        q, dq = y[:, :d], y[:, d:]
+        lam, m = self.lam, self.m
+        r = dq + lam * q
+        nbr = inputs["nbr"]
+        rj = nbr.values[:, d:] + lam * nbr.values[:, :d]
+        tbar = self.K * nbr.nbr_sum(nbr.weights[:, None] * (rj - r[nbr.row]))
+        tau = tbar - lam * m * dq
+        if self.exact:
+            tau = tau / (1.0 + 0.5 * lam * self.h)
+        return {"u": tau, "r": r, "ubar": tbar, "Vr": 0.5 * m * self_dot(r)}
 
     def step(self, t: float, inputs: dict[str, Any]) -> dict[str, Any]:
         q, dq = self._split(vec(inputs["y"]))

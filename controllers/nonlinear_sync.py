@@ -50,7 +50,9 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import Ledger
 
-from ._common import CHI_NAMES, StaticChi, edge_key, out, solve_scattering, vec
+from cosim.batch import csr_sum
+
+from ._common import CHI_NAMES, StaticChi, edge_key, out, own_rows, self_dot, solve_scattering, vec
 
 
 class NonlinearSync(Controller):
@@ -63,6 +65,7 @@ class NonlinearSync(Controller):
     parameters = {"chi": "tanh", "K": 1.0, "a": 1.0, "limit": 1.0, "B": 0.0,
                   "z0": 0.0, "x0": None}
     storage_output = "Vc"
+    batch = True
 
     @classmethod
     def theorems(cls, setting):
@@ -171,6 +174,41 @@ class NonlinearSync(Controller):
             for z, e in updates:
                 z += self.h * e
         return {"u": out(u), "Vc": vc}
+
+    def step_batch(self, t, inputs):
+        y = own_rows(inputs["y"])
+        nbr = inputs["nbr"]
+        e = nbr.values - y[nbr.row]
+        w = nbr.weights[:, None]
+        if not self.dynamic:
+            return {"u": nbr.nbr_sum(w * self.chi(e)), "Vc": np.zeros(len(y))}
+        if not hasattr(self, "_Z"):
+            self._edge_state(nbr, y.shape[1])
+        z = self._Z[nbr.edge]
+        u = nbr.nbr_sum(w * (self.Ks * z + self.Beff * e))
+        new = nbr.edge[self._first[nbr.edge] < 0]
+        if new.size:            # edges delivering for the first time join the storage sum
+            self._first[new] = self._ticks
+            self._order = np.lexsort((np.arange(len(self._first)), self._first, self._conn_row))
+            self._order = self._order[self._first[self._order] >= 0]
+            counts = np.bincount(self._conn_row[self._order], minlength=len(y))
+            self._ptr = np.concatenate([[0], np.cumsum(counts)])
+        self._ticks += 1
+        seen = self._order
+        # as `step`: Σ over the agent's edges in the order they first delivered, at t_k
+        vc = csr_sum(self._w[seen] * 0.5 * self.Ks * self_dot(self._Z[seen]), self._ptr)
+        self._Z[nbr.edge] = z + self.h * e
+        return {"u": u, "Vc": vc}
+
+    def _edge_state(self, nbr, size: int) -> None:
+        """Spring states of every connection of the block, as `step` would create them."""
+        self._Z = np.array([np.broadcast_to(vec(self._z0(edge_key(None, m), False)), (size,))
+                            for m in nbr.meta], dtype=float).reshape(len(nbr.meta), size)
+        self._conn_row, self._w = nbr.edge_row, nbr.edge_weights
+        self._first = np.full(len(nbr.meta), -1, dtype=np.int64)
+        self._order = np.zeros(0, dtype=np.int64)
+        self._ptr = np.zeros(len(nbr.ptr), dtype=np.int64)
+        self._ticks = 0
 
     # -- scattering (cosim.scattering) -----------------------------------------------------
     def reconstruct(self, t, s_in, y_own, b, weight=1.0, meta=None, source=None):

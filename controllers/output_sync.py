@@ -26,7 +26,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import Ledger, VerdictRule
 
-from ._common import GainSchedule, nbr_sum, out, vec
+from ._common import GainSchedule, nbr_sum, out, own_rows, vec
 
 
 class OutputSync(Controller):
@@ -36,6 +36,7 @@ class OutputSync(Controller):
               "nbr": Port("neighbours' outputs y_j(t − T_ji)", size=0, multi=True)}
     outputs = {"u": Port("coupling input u_i", size=0)}
     parameters = {"K": 1.0, "sigma": 1}
+    batch = True
 
     @classmethod
     def check_parameters(cls, params):
@@ -66,6 +67,12 @@ class OutputSync(Controller):
             w = np.asarray(nbr.weights, dtype=float)
             u = self.K(t) * nbr_sum(w[:, None] * (self.sigma * vals - y[None, :]))
         return {"u": out(u)}
+
+    def step_batch(self, t, inputs):
+        y = own_rows(inputs["y"])
+        nbr = inputs["nbr"]
+        terms = nbr.weights[:, None] * (self.sigma * nbr.values - y[nbr.row])
+        return {"u": self.K(t) * nbr.nbr_sum(terms)}
 
     # -- evidence (cosim.evidence) ----------------------------------------------------------
     @classmethod

@@ -25,7 +25,7 @@ import numpy as np
 from cosim.controller import Controller, Port
 from cosim.evidence import Ledger
 
-from ._common import nbr_sum, out, vec
+from ._common import nbr_sum, out, own_rows, vec
 
 
 class SpringDamper(Controller):
@@ -35,6 +35,7 @@ class SpringDamper(Controller):
               "nbr": Port("neighbours' [x, v], delayed", size=0, multi=True)}
     outputs = {"u": Port("force", size=0)}
     parameters = {"K": 1.0, "B": 0.5}
+    batch = True
 
     @classmethod
     def check_parameters(cls, params):
@@ -64,12 +65,18 @@ class SpringDamper(Controller):
     def setup(self, context):
         self.K, self.B = float(self.params["K"]), float(self.params["B"])
 
+    def step_batch(self, t, inputs):
+        y = own_rows(inputs["y"])
+        d = _half(y.shape[1])
+        nbr = inputs["nbr"]
+        x, v = y[nbr.row, :d], y[nbr.row, d:]
+        vals = nbr.values
+        terms = nbr.weights[:, None] * (self.K * (vals[:, :d] - x) + self.B * (vals[:, d:] - v))
+        return {"u": nbr.nbr_sum(terms)}
+
     def step(self, t: float, inputs: dict[str, Any]) -> dict[str, Any]:
         y = vec(inputs["y"])
-        if y.size % 2:
-            raise ValueError(f"y has {y.size} values; spring_damper needs [x..., v...] "
-                             '(output = ["q", "dq"])')
-        d = y.size // 2
+        d = _half(y.size)
         x, v = y[:d], y[d:]
         u = np.zeros(d)
         nbr = inputs["nbr"]
@@ -78,3 +85,10 @@ class SpringDamper(Controller):
             w = np.asarray(nbr.weights, dtype=float)[:, None]
             u = nbr_sum(w * (self.K * (vals[:, :d] - x) + self.B * (vals[:, d:] - v)))
         return {"u": out(u)}
+
+
+def _half(size: int) -> int:
+    if size % 2:
+        raise ValueError(f"y has {size} values; spring_damper needs [x..., v...] "
+                         '(output = ["q", "dq"])')
+    return size // 2

@@ -44,6 +44,8 @@ class MultiPort:
     source: np.ndarray          # (E,) sending agent's row, -1 if not an agent of the batch
     edge: np.ndarray            # (E,) index of the connection in `meta`
     meta: tuple                 # one mapping per connection of the block (edge, delay, …)
+    edge_row: np.ndarray        # (C,) receiving row of each connection (C = len(meta))
+    edge_weights: np.ndarray    # (C,) weight of each connection
 
     @property
     def counts(self) -> np.ndarray:
@@ -53,15 +55,7 @@ class MultiPort:
     def nbr_sum(self, terms: np.ndarray) -> np.ndarray:
         """Per agent Σ_k terms[ptr[a] + k] in slot order from 0.0 (A × …): the same
         roundings as `controllers._common.nbr_sum` on each agent's entries."""
-        start, counts = self.ptr[:-1], np.diff(self.ptr)
-        acc = np.zeros((len(start),) + terms.shape[1:])
-        for k in range(int(counts.max(initial=0))):
-            has = counts > k
-            if has.all():
-                acc += terms[start + k]
-            else:
-                acc[has] += terms[start[has] + k]
-        return acc
+        return csr_sum(terms, self.ptr)
 
     def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(values (A × A × size), weights (A × A), mask (A × A)): [i, j] is what agent i
@@ -77,6 +71,20 @@ class MultiPort:
         w[r, s] = self.weights[ok]
         mask[r, s] = True
         return vals, w, mask
+
+
+def csr_sum(terms: np.ndarray, ptr: np.ndarray) -> np.ndarray:
+    """Row sums of a CSR array, each sequential from 0.0 in entry order: one vectorized
+    addition per entry position k, over the rows that have a k-th entry."""
+    start, counts = ptr[:-1], np.diff(ptr)
+    acc = np.zeros((len(start),) + terms.shape[1:])
+    for k in range(int(counts.max(initial=0))):
+        has = counts > k
+        if has.all():
+            acc += terms[start + k]
+        else:
+            acc[has] += terms[start[has] + k]
+    return acc
 
 
 @dataclass
@@ -156,12 +164,13 @@ def batch_inputs(layout: BatchLayout, bufs: Mapping[str, tuple[np.ndarray, np.nd
             continue
         edge = np.arange(len(p.flat), dtype=_I)
         if present.all():
-            inputs[p.name] = MultiPort(buf, p.weights, p.ptr, p.row, p.source, edge, p.meta)
+            inputs[p.name] = MultiPort(buf, p.weights, p.ptr, p.row, p.source, edge, p.meta,
+                                       p.row, p.weights)
             continue
         row = p.row[present]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=layout.n))]).astype(_I)
         inputs[p.name] = MultiPort(buf[present], p.weights[present], ptr, row,
-                                   p.source[present], edge[present], p.meta)
+                                   p.source[present], edge[present], p.meta, p.row, p.weights)
     return inputs
 
 
