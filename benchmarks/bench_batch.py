@@ -9,11 +9,11 @@ edge, 1 ms step, 2 s) side by side in one run:
                     step (the FMU's RK4 is exact for a constant derivative), the
                     neighbours' phases from a ring buffer 100 steps back
 
-Figures: µs per agent-step of the master loop (run.json loop_wall_s / (N · steps)), the
-ratios to numpy, and the largest difference of the final phases (the same computation:
+Figures: µs per agent-step of the master loop (run.json loop_wall_s / (N · steps)), each
+the best of `--repeat` interleaved runs (the machine is shared), the ratios to numpy, and the largest difference of the final phases (the same computation:
 round-off only). `--profile N` prints the cProfile of a batch run of N agents instead.
 
-    python benchmarks/bench_batch.py [--n 10 100 1000] [--stop 2.0] [--profile 100]
+    python benchmarks/bench_batch.py [--n 10 100 1000] [--stop 2.0] [--repeat 2] [--profile 100]
 """
 
 from __future__ import annotations
@@ -110,6 +110,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[10, 100, 1000])
     ap.add_argument("--stop", type=float, default=2.0, help="simulated seconds (default 2)")
+    ap.add_argument("--repeat", type=int, default=2, help="best of this many runs each (default 2)")
     ap.add_argument("--profile", type=int, metavar="N", help="cProfile a batch run of N agents")
     args = ap.parse_args()
     if args.profile:
@@ -120,9 +121,10 @@ def main() -> None:
           f"{'agent/batch':>11} {'max |Δθ|':>9}")
     with tempfile.TemporaryDirectory() as d:
         for n in args.n:
-            per_agent, th_a = run_cosim(n, args.stop, False, Path(d))
-            batch, th_b = run_cosim(n, args.stop, True, Path(d))
-            ref, th_np = run_numpy(n, args.stop)
+            runs = [(run_cosim(n, args.stop, False, Path(d)), run_cosim(n, args.stop, True, Path(d)),
+                     run_numpy(n, args.stop)) for _ in range(args.repeat)]    # interleaved
+            (per_agent, th_a), (batch, th_b), (ref, th_np) = [
+                (min(r[k][0] for r in runs), runs[0][k][1]) for k in range(3)]
             assert np.array_equal(th_a, th_b), "batch and per-agent runs differ"
             print(f"{n:>6} {per_agent:>10.3f} {batch:>10.3f} {ref:>10.4f} {per_agent / ref:>9.0f} "
                   f"{batch / ref:>9.0f} {per_agent / batch:>11.2f} {np.abs(th_b - th_np).max():>9.1e}",

@@ -134,15 +134,18 @@ class BatchLayout:
 
 
 def gather(layout: BatchLayout, values: Sequence[np.ndarray | None],
-           active: Sequence[bool]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+           active: Sequence[bool] | None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per port, (buffer (n × size), present (n,)) from the flat per-slot values of the
-    members' deliveries (None: nothing delivered yet) and their links' activity."""
+    members (None: nothing delivered yet) and their links' activity (None: all active)."""
     bufs = {}
     for p in layout.ports:
         vals = [values[i] if i >= 0 else None for i in p.flat]
-        ok = [v is not None and active[i] for v, i in zip(vals, p.flat)]
+        if active is None:
+            ok = [v is not None for v in vals]
+        else:
+            ok = [v is not None and active[i] for v, i in zip(vals, p.flat)]
         if all(ok):
-            buf = np.array(vals, dtype=float).reshape(len(vals), p.size)
+            buf = (np.concatenate(vals) if vals else np.zeros(0)).reshape(len(vals), p.size)
             present = np.ones(len(vals), dtype=bool)
         else:
             zero = np.zeros(p.size)
@@ -192,6 +195,14 @@ class BatchGroup:
         self._results: list | None = None
         self._t = 0.0
         self._started = self._stopped = False
+        self.links = None
+
+    def bind(self, links: Sequence, slot_links: Sequence[Sequence[int]]) -> None:
+        """Read the members' slots straight from the network's links (index per member
+        slot), instead of from a `Delivery` per agent built by the master."""
+        self.links = links
+        self._flat_links = [li for member in slot_links for li in member]
+        self._windowed = any(links[li].windows is not None for li in self._flat_links)
 
     def describe(self) -> str:
         return f"controllers {self.label} (batch of {self.cls.__name__}, {len(self.names)} agents)"
@@ -217,8 +228,8 @@ class BatchGroup:
         except Exception:  # noqa: BLE001 - teardown must not mask the run's own status
             pass
 
-    def submit(self, member: int, t: float, delivery) -> None:
-        self._deliveries[member] = delivery
+    def submit(self, member: int, tick: int, t: float, delivery) -> None:
+        self._deliveries[member] = delivery if self.links is None else tick
         self._t = t
         self._results = None
 
@@ -233,8 +244,13 @@ class BatchGroup:
             missing = [n for n, d in zip(self.names, ds) if d is None]
             raise RunFailure(f"{self.describe()}: controllers {missing} are not due at t = {t:g} s "
                              "with the rest of their batch", component=missing[0], time=t)
-        values = [v for d in ds for v in d.values]
-        active = [a for d in ds for a in d.active]
+        if self.links is None:
+            values = [v for d in ds for v in d.values]
+            active = [a for d in ds for a in d.active]
+        else:       # read at the first collect: before any output of this tick is sent
+            links, tick = self.links, ds[0]
+            values = [links[li].held for li in self._flat_links]
+            active = [links[li].active(tick) for li in self._flat_links] if self._windowed else None
         self._deliveries = [None] * len(ds)
         inputs = batch_inputs(self.layout, gather(self.layout, values, active))
         try:
@@ -289,6 +305,15 @@ def batch_key(rt) -> tuple | None:
         return None
     ports = tuple((n, p.size, p.multi) for n, p in {**rt.in_ports, **rt.out_ports}.items())
     return (rt.cls, rt.context.step, repr(sorted(rt.params.items())), ports)
+
+
+def bind_to_network(groups: Sequence[BatchGroup], plan, network) -> None:
+    """Let each batch read its members' slots from the network's links (cosim.master
+    then hands its members no `Delivery`)."""
+    link_of = {(l.dst.component, l.dst.slot): l.index for l in plan.links if l.dst.kind == "controller"}
+    for g in groups:
+        g.bind(network.links, [[link_of[(rt.name, s)] for s in range(len(rt.slots))]
+                               for rt in g.runtimes])
 
 
 def batch_context(runtimes: Sequence):

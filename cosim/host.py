@@ -22,6 +22,7 @@ from .runtime import ControllerRuntime, Delivery
 
 class ControllerHost:
     name: str
+    reads_links = False     # True: submit gets no Delivery, the host reads the links itself
 
     def start(self) -> None:
         raise NotImplementedError
@@ -86,11 +87,15 @@ class BatchMemberHost(ControllerHost):
         self.member = member
         self.name = group.names[member]
 
+    @property
+    def reads_links(self) -> bool:
+        return self.group.links is not None
+
     def start(self) -> None:
         self.group.start()
 
-    def submit(self, tick: int, t: float, delivery: Delivery) -> None:
-        self.group.submit(self.member, t, delivery)
+    def submit(self, tick: int, t: float, delivery: Delivery | None) -> None:
+        self.group.submit(self.member, tick, t, delivery)
 
     def collect(self) -> dict[str, np.ndarray]:
         return self.group.collect(self.member)

@@ -286,9 +286,13 @@ class Master:
         due = [j for j, c in enumerate(self.plan.controllers) if tick % c.period == 0]
         links = self.net.links
         for j in due:
+            host = self.hosts[j]
+            if host.reads_links:        # a batch member (cosim.batch): no Delivery per agent
+                host.submit(tick, t, None)
+                continue
             slot_links = self.slot_links[j]
-            self.hosts[j].submit(tick, t, Delivery([links[li].held for li in slot_links],
-                                                   [links[li].active(tick) for li in slot_links]))
+            host.submit(tick, t, Delivery([links[li].held for li in slot_links],
+                                          [links[li].active(tick) for li in slot_links]))
         for j in due:
             out = self.hosts[j].collect()
             self.ctrl_values[j] = out

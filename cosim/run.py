@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .batch import batch_hosts
+from .batch import batch_hosts, bind_to_network
 from .controller import Context
 from .errors import BadInput, RunFailure
 from .host import InProcessHost
@@ -174,6 +174,7 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
             plants.append(plant)
             plant.start(plan.start_time)
         hosts, session, batches = make_hosts(plan, carrier, out_dir)
+        bind_to_network(batches, plan, network)
         for g in batches:        # run.json says which agents one plug-in call stepped
             for name in g.names:
                 run["controllers"][name]["batch"] = g.label

@@ -259,3 +259,26 @@ def test_the_batch_context_lists_its_agents():
     ctx = batch_context(_runtimes())
     assert (ctx.name, ctx.agent, ctx.agents, ctx.controllers, ctx.plants) == \
         ("c1…c3", None, (1, 2, 3), ("c1", "c2", "c3"), ("p1", "p2", "p3"))
+
+
+def test_a_batch_steps_like_its_agents_from_deliveries():
+    """The host contract path (a `Delivery` per member): one `step_batch` call gives each
+    agent exactly its per-agent `step` outputs, with absent and switched-off entries."""
+    from cosim.batch import BatchGroup, batch_context
+    from cosim.host import BatchMemberHost
+    rts, solo = _runtimes(size=2), _runtimes(size=2)
+    group = BatchGroup(rts, batch_context(rts))
+    hosts = [BatchMemberHost(group, k) for k in range(len(rts))]
+    for h, rt in zip(hosts, solo):
+        h.start()
+        rt.setup()
+    rng = np.random.default_rng(7)
+    for tick in range(5):
+        ds = []
+        for rt in rts:
+            vals = [rng.normal(size=2) if rng.random() > 0.3 or i == 0 else None for i in range(len(rt.slots))]
+            ds.append(Delivery(vals, [i == 0 or rng.random() > 0.2 for i in range(len(vals))]))
+        for h, d in zip(hosts, ds):
+            h.submit(tick, 0.01 * tick, d)
+        for h, rt, d in zip(hosts, solo, ds):
+            np.testing.assert_array_equal(h.collect()["u"], rt.step(0.01 * tick, d)["u"])
