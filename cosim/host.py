@@ -47,6 +47,13 @@ class ControllerHost:
         raise NotImplementedError(f"controller {self.name!r} cannot be checkpointed here")
 
 
+def plugin_state(controller, name: str):
+    """An in-process plug-in's checkpoint state (plug-ins that define get_state/set_state)."""
+    if controller is None or not hasattr(controller, "get_state"):
+        raise NotImplementedError(f"controller {name!r}: its plug-in has no get_state/set_state")
+    return controller.get_state()
+
+
 class InProcessHost(ControllerHost):
     """Runs the runtime in the orchestrator's own process."""
 
@@ -69,10 +76,7 @@ class InProcessHost(ControllerHost):
         self.runtime.teardown()
 
     def get_state(self):
-        c = self.runtime.controller
-        if c is None or not hasattr(c, "get_state"):
-            raise NotImplementedError(f"controller {self.name!r}: its plug-in has no get_state/set_state")
-        return c.get_state()
+        return plugin_state(self.runtime.controller, self.name)
 
     def set_state(self, state) -> None:
         self.runtime.controller.set_state(state)
@@ -104,11 +108,8 @@ class BatchMemberHost(ControllerHost):
         self.group.stop()
 
     def get_state(self):
-        """The batch's state is held by its first member; the others carry none."""
-        c = self.group.controller
-        if c is None or not hasattr(c, "get_state"):
-            raise NotImplementedError(f"controller {self.name!r}: its plug-in has no get_state/set_state")
-        return c.get_state() if self.member == 0 else None
+        """The batch's state is held by its first member (asked first); the others carry none."""
+        return plugin_state(self.group.controller, self.name) if self.member == 0 else None
 
     def set_state(self, state) -> None:
         if self.member == 0:
