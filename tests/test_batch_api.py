@@ -224,6 +224,10 @@ class Missing(_Base):
     def step_batch(self, t, inputs):
         return {"v": np.zeros(len(inputs["y"].values))}
 
+class RaisesInSetup(_Base):
+    def setup(self, context):
+        raise ValueError(f"no batch of {context.n_agents} for me")
+
 class Raises(_Base):
     def step_batch(self, t, inputs):
         if t >= 0.1:
@@ -237,6 +241,7 @@ class Raises(_Base):
     ("NotFinite", "c3", ["controller 'c3'", "'u'", "not finite"]),
     ("Missing", "c1", ["'u'", "did not return", "c1…c4"]),
     ("Raises", "c1", ["c1…c4", "boom", "batch of Raises"]),
+    ("RaisesInSetup", "c1", ["c1…c4", "raised in setup", "no batch of 4"]),
 ])
 def test_a_faulty_batch_plugin_fails_naming_it(tmp_path, cls, where, words):
     (tmp_path / "batch_faults.py").write_text(FAULTY)
@@ -282,3 +287,13 @@ def test_a_batch_steps_like_its_agents_from_deliveries():
             h.submit(tick, 0.01 * tick, d)
         for h, rt, d in zip(hosts, solo, ds):
             np.testing.assert_array_equal(h.collect()["u"], rt.step(0.01 * tick, d)["u"])
+
+
+def test_the_batch_key_is_checked(tmp_path, capsys):
+    from cosim.cli import main
+    plugin, params, plant = LAWS["kuramoto"]
+    path = scenario(tmp_path, plugin, params, plant, *NETWORKS[0])
+    assert main(["check", str(path), "--set", "agents.controller.batch=false"]) == 0
+    capsys.readouterr()
+    assert main(["check", str(path), "--set", "agents.controller.batch=maybe"]) == 2
+    assert "agents.controller.batch" in capsys.readouterr().err
