@@ -94,6 +94,7 @@ class PortLayout:
     size: int
     dtype: Any
     flat: np.ndarray            # flat slot numbers of the port's connections (-1: none)
+    edge: np.ndarray | None = None      # 0 … n-1, the connections' own numbers
     # multi ports only, per connection:
     row: np.ndarray | None = None
     source: np.ndarray | None = None
@@ -112,6 +113,7 @@ class BatchLayout:
         self.n_slots = int(offsets[-1])
         row_of_plant = {p: a for a, p in enumerate(plants) if p is not None}
         self.ports: list[PortLayout] = []
+        self.flat_lists: list[list[int]] = []     # the same as Python ints, for gathering
         for name, port in first.in_ports.items():
             per_agent = [[offsets[a] + i for i, s in enumerate(rt.slots) if s.port == name]
                          for a, rt in enumerate(runtimes)]
@@ -121,6 +123,7 @@ class BatchLayout:
             if not port.multi:
                 flat = np.array([idx[0] if idx else -1 for idx in per_agent], dtype=_I)
                 self.ports.append(PortLayout(name, False, port.size, dtype, flat))
+                self.flat_lists.append(flat.tolist())
                 continue
             flat = np.array([i for idx in per_agent for i in idx], dtype=_I)
             row = np.array([a for a, idx in enumerate(per_agent) for _ in idx], dtype=_I)
@@ -130,20 +133,31 @@ class BatchLayout:
                 source=np.array([row_of_plant.get(s.source, -1) for s in slots], dtype=_I),
                 weights=np.array([s.weight for s in slots], dtype=float),
                 meta=tuple(s.meta for s in slots),
-                ptr=np.concatenate([[0], np.cumsum(counts)]).astype(_I)))
+                ptr=np.concatenate([[0], np.cumsum(counts)]).astype(_I),
+                edge=np.arange(len(flat), dtype=_I)))
+            self.flat_lists.append(flat.tolist())
 
 
 def gather(layout: BatchLayout, values: Sequence[np.ndarray | None],
            active: Sequence[bool] | None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per port, (buffer (n × size), present (n,)) from the flat per-slot values of the
-    members (None: nothing delivered yet) and their links' activity (None: all active)."""
+    """`port_buffers` from the flat per-slot values of the members (None: nothing
+    delivered yet) and their links' activity (None: all active)."""
+    values = [*values, None]                # flat number -1 (no connection): nothing
+    active = None if active is None else [*active, False]
+    return port_buffers(layout, [[values[i] for i in flat] for flat in layout.flat_lists],
+                        None if active is None else [[active[i] for i in flat] for flat in layout.flat_lists])
+
+
+def port_buffers(layout: BatchLayout, values: Sequence[list], active: Sequence[list] | None
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per port, (buffer (n × size), present (n,)) from its connections' values (None:
+    nothing delivered yet) and activity (None: all active), one list per port."""
     bufs = {}
-    for p in layout.ports:
-        vals = [values[i] if i >= 0 else None for i in p.flat]
+    for k, (p, vals) in enumerate(zip(layout.ports, values)):
         if active is None:
             ok = [v is not None for v in vals]
         else:
-            ok = [v is not None and active[i] for v, i in zip(vals, p.flat)]
+            ok = [v is not None and a for v, a in zip(vals, active[k])]
         if all(ok):
             buf = (np.concatenate(vals) if vals else np.zeros(0)).reshape(len(vals), p.size)
             present = np.ones(len(vals), dtype=bool)
@@ -165,7 +179,7 @@ def batch_inputs(layout: BatchLayout, bufs: Mapping[str, tuple[np.ndarray, np.nd
             vals = buf if p.dtype is float else buf.astype(p.dtype)
             inputs[p.name] = SinglePort(vals, present)
             continue
-        edge = np.arange(len(p.flat), dtype=_I)
+        edge = p.edge
         if present.all():
             inputs[p.name] = MultiPort(buf, p.weights, p.ptr, p.row, p.source, edge, p.meta,
                                        p.row, p.weights)
@@ -175,6 +189,18 @@ def batch_inputs(layout: BatchLayout, bufs: Mapping[str, tuple[np.ndarray, np.nd
         inputs[p.name] = MultiPort(buf[present], p.weights[present], ptr, row,
                                    p.source[present], edge[present], p.meta, p.row, p.weights)
     return inputs
+
+
+class _NoLink:
+    """Where an agent has no connection into a single port: never delivers."""
+    held = None
+
+    @staticmethod
+    def active(tick: int) -> bool:
+        return False
+
+
+_NO_LINK = _NoLink()
 
 
 class BatchGroup:
@@ -200,9 +226,10 @@ class BatchGroup:
     def bind(self, links: Sequence, slot_links: Sequence[Sequence[int]]) -> None:
         """Read the members' slots straight from the network's links (index per member
         slot), instead of from a `Delivery` per agent built by the master."""
-        self.links = links
-        self._flat_links = [li for member in slot_links for li in member]
-        self._windowed = any(links[li].windows is not None for li in self._flat_links)
+        flat_links = [li for member in slot_links for li in member]
+        self.links = [[links[flat_links[i]] if i >= 0 else _NO_LINK for i in flat]
+                      for flat in self.layout.flat_lists]       # per port, its links in order
+        self._windowed = any(links[li].windows is not None for li in flat_links)
 
     def describe(self) -> str:
         return f"controllers {self.label} (batch of {self.cls.__name__}, {len(self.names)} agents)"
@@ -240,19 +267,19 @@ class BatchGroup:
 
     def _step(self, t: float) -> list[dict[str, np.ndarray]]:
         ds = self._deliveries
-        if any(d is None for d in ds):
+        if None in ds:
             missing = [n for n, d in zip(self.names, ds) if d is None]
             raise RunFailure(f"{self.describe()}: controllers {missing} are not due at t = {t:g} s "
                              "with the rest of their batch", component=missing[0], time=t)
         if self.links is None:
-            values = [v for d in ds for v in d.values]
-            active = [a for d in ds for a in d.active]
+            bufs = gather(self.layout, [v for d in ds for v in d.values], [a for d in ds for a in d.active])
         else:       # read at the first collect: before any output of this tick is sent
-            links, tick = self.links, ds[0]
-            values = [links[li].held for li in self._flat_links]
-            active = [links[li].active(tick) for li in self._flat_links] if self._windowed else None
+            tick = ds[0]
+            bufs = port_buffers(self.layout, [[l.held for l in port] for port in self.links],
+                                [[l.active(tick) for l in port] for port in self.links]
+                                if self._windowed else None)
         self._deliveries = [None] * len(ds)
-        inputs = batch_inputs(self.layout, gather(self.layout, values, active))
+        inputs = batch_inputs(self.layout, bufs)
         try:
             raw = self.controller.step_batch(t, inputs)
         except RunFailure:
@@ -261,7 +288,9 @@ class BatchGroup:
             raise RunFailure(f"{self.describe()} raised at t = {t:g} s: {type(exc).__name__}: {exc}",
                              component=self.names[0], time=t, traceback=traceback_text(exc)) from exc
         rows = self._check(t, raw)
-        return [{name: r[a] for name, r in rows.items()} for a in range(len(self.names))]
+        if not rows:
+            return [{} for _ in self.names]
+        return [dict(zip(rows, per_agent)) for per_agent in zip(*rows.values())]
 
     def _check(self, t: float, raw: Any) -> dict[str, list[np.ndarray]]:
         """Output port → one float64 vector per agent, after checking shape and finiteness;
