@@ -19,7 +19,9 @@ loop's Python hook) keeps each port's connections in one such buffer and calls
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
+from itertools import repeat
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -155,7 +157,7 @@ def port_buffers(layout: BatchLayout, values: Sequence[list], active: Sequence[l
     bufs = {}
     for k, (p, vals) in enumerate(zip(layout.ports, values)):
         if active is None:
-            ok = [v is not None for v in vals]
+            ok = list(map(operator.is_not, vals, repeat(None)))
         else:
             ok = [v is not None and a for v, a in zip(vals, active[k])]
         if all(ok):
@@ -288,6 +290,9 @@ class BatchGroup:
             raise RunFailure(f"{self.describe()} raised at t = {t:g} s: {type(exc).__name__}: {exc}",
                              component=self.names[0], time=t, traceback=traceback_text(exc)) from exc
         rows = self._check(t, raw)
+        if len(rows) == 1:                  # the common case, cheaply
+            (name, vecs), = rows.items()
+            return [{name: v} for v in vecs]
         if not rows:
             return [{} for _ in self.names]
         return [dict(zip(rows, per_agent)) for per_agent in zip(*rows.values())]
