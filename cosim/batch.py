@@ -11,10 +11,14 @@ buffer per port (n_port_slots × size, with a presence mask) into what `step_bat
 A multi port is CSR by agent: the entries of agent a are ptr[a]:ptr[a+1], in slot order,
 only the delivered entries of active links (what `Neighbours` would hold). When every
 entry is present the precomputed arrays are reused and `values` is the port's buffer
-itself; otherwise one boolean selection per array. An array-based master (the compiled
-loop's Python hook) keeps each port's connections in one such buffer and calls
-`batch_inputs` directly; the Python master first gathers the per-agent `Delivery`s
-(`gather`).
+itself; otherwise one boolean selection per array.
+
+Row k of a port's buffer is the port's k-th connection in `PortLayout.flat` order (agent
+by agent, slots in order; a single port has one row per agent, −1 where an agent has no
+connection). An array-based master (the compiled loop's Python hook) keeps each port's
+connections in such a buffer and calls `batch_inputs(layout, {port: (buffer, present)})`
+directly. The Python master's batch reads the links into the buffers (`port_buffers`); a
+batch handed per-agent `Delivery`s flattens them first (`gather`).
 """
 
 from __future__ import annotations
