@@ -11,9 +11,12 @@ edge, 1 ms step, 2 s) side by side in one run:
 
 Figures: µs per agent-step of the master loop (run.json loop_wall_s / (N · steps)), each
 the best of `--repeat` interleaved runs (the machine is shared), the ratios to numpy, and the largest difference of the final phases (the same computation:
-round-off only). `--profile N` prints the cProfile of a batch run of N agents instead.
+round-off only). `--profile N` prints the cProfile of a batch run of N agents instead;
+`--split` the share of the loop spent in the controllers (the master's submit and collect
+of every agent, timed around the hosts' calls), per-agent and batch.
 
-    python benchmarks/bench_batch.py [--n 10 100 1000] [--stop 2.0] [--repeat 2] [--profile 100]
+    python benchmarks/bench_batch.py [--n 10 100 1000] [--stop 2.0] [--repeat 2]
+                                     [--profile 100] [--split]
 """
 
 from __future__ import annotations
@@ -95,6 +98,39 @@ def run_numpy(n: int, stop: float) -> tuple[float, np.ndarray]:
     return (time.perf_counter() - t0) / (n * steps) * 1e6, th
 
 
+def split(ns, stop: float) -> None:
+    """µs per agent-step of the loop and of its controller exchange, per-agent vs batch."""
+    from cosim.host import BatchMemberHost, InProcessHost
+    spent = [0.0]
+
+    def timed(f):
+        def call(*a):
+            t0 = time.perf_counter()
+            try:
+                return f(*a)
+            finally:
+                spent[0] += time.perf_counter() - t0
+        return call
+
+    saved = [(cls, name, getattr(cls, name)) for cls in (InProcessHost, BatchMemberHost)
+             for name in ("submit", "collect")]
+    for cls, name, f in saved:
+        setattr(cls, name, timed(f))
+    steps = round(stop / STEP)
+    print(f"{'N':>6} {'mode':>9} {'loop':>8} {'controllers':>11}   µs per agent-step")
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            for n in ns:
+                for batch in (False, True):
+                    spent[0] = 0.0
+                    loop, _ = run_cosim(n, stop, batch, Path(d))
+                    print(f"{n:>6} {'batch' if batch else 'per-agent':>9} {loop:>8.2f} "
+                          f"{spent[0] / (n * steps) * 1e6:>11.2f}", flush=True)
+    finally:
+        for cls, name, f in saved:
+            setattr(cls, name, f)
+
+
 def profile(n: int, stop: float) -> None:
     import cProfile
     import pstats
@@ -112,7 +148,11 @@ def main() -> None:
     ap.add_argument("--stop", type=float, default=2.0, help="simulated seconds (default 2)")
     ap.add_argument("--repeat", type=int, default=2, help="best of this many runs each (default 2)")
     ap.add_argument("--profile", type=int, metavar="N", help="cProfile a batch run of N agents")
+    ap.add_argument("--split", action="store_true", help="the controllers' share of the loop")
     args = ap.parse_args()
+    if args.split:
+        split(args.n, args.stop)
+        return
     if args.profile:
         profile(args.profile, args.stop)
         return

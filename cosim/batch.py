@@ -287,7 +287,9 @@ class BatchGroup:
         self._deliveries = [None] * len(ds)
         inputs = batch_inputs(self.layout, bufs)
         try:
-            raw = self.controller.step_batch(t, inputs)
+            # overflow to ±inf or NaN is caught by the output check, named; no numpy warning
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                raw = self.controller.step_batch(t, inputs)
         except RunFailure:
             raise
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - the plug-in's fault
