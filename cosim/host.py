@@ -22,6 +22,7 @@ from .runtime import ControllerRuntime, Delivery
 
 class ControllerHost:
     name: str
+    reads_links = False     # True: submit gets no Delivery, the host reads the links itself
 
     def start(self) -> None:
         raise NotImplementedError
@@ -46,6 +47,13 @@ class ControllerHost:
         raise NotImplementedError(f"controller {self.name!r} cannot be checkpointed here")
 
 
+def plugin_state(controller, name: str):
+    """An in-process plug-in's checkpoint state (plug-ins that define get_state/set_state)."""
+    if controller is None or not hasattr(controller, "get_state"):
+        raise NotImplementedError(f"controller {name!r}: its plug-in has no get_state/set_state")
+    return controller.get_state()
+
+
 class InProcessHost(ControllerHost):
     """Runs the runtime in the orchestrator's own process."""
 
@@ -68,10 +76,41 @@ class InProcessHost(ControllerHost):
         self.runtime.teardown()
 
     def get_state(self):
-        c = self.runtime.controller
-        if c is None or not hasattr(c, "get_state"):
-            raise NotImplementedError(f"controller {self.name!r}: its plug-in has no get_state/set_state")
-        return c.get_state()
+        return plugin_state(self.runtime.controller, self.name)
 
     def set_state(self, state) -> None:
         self.runtime.controller.set_state(state)
+
+
+class BatchMemberHost(ControllerHost):
+    """One agent of a batch (cosim.batch.BatchGroup): the master keeps talking to every
+    agent, while the group steps them all in one plug-in call at the first `collect`."""
+
+    def __init__(self, group, member: int):
+        self.group = group
+        self.member = member
+        self.name = group.names[member]
+
+    @property
+    def reads_links(self) -> bool:
+        return self.group.links is not None
+
+    def start(self) -> None:
+        self.group.start()
+
+    def submit(self, tick: int, t: float, delivery: Delivery | None) -> None:
+        self.group.submit(self.member, tick, t, delivery)
+
+    def collect(self) -> dict[str, np.ndarray]:
+        return self.group.collect(self.member)
+
+    def stop(self) -> None:
+        self.group.stop()
+
+    def get_state(self):
+        """The batch's state is held by its first member (asked first); the others carry none."""
+        return plugin_state(self.group.controller, self.name) if self.member == 0 else None
+
+    def set_state(self, state) -> None:
+        if self.member == 0:
+            self.group.controller.set_state(state)
