@@ -63,7 +63,8 @@ class InProcessHost(ControllerHost):
         self._pending: dict[str, np.ndarray] | None = None
 
     def start(self) -> None:
-        self.runtime.setup()
+        if self.runtime.controller is None:      # set up already when asked to compile
+            self.runtime.setup()
 
     def submit(self, tick: int, t: float, delivery: Delivery) -> None:
         self._pending = self.runtime.step(t, delivery)

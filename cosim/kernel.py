@@ -189,6 +189,9 @@ def eligible(plan, hosts=(), network=None) -> tuple[bool, str]:
         load_library()
     except (BadInput, OSError) as exc:
         return False, str(exc)
+    batched = _batch_reason(plan, hosts)
+    if batched:
+        return False, batched
     return True, ""
 
 
@@ -213,14 +216,19 @@ def _plant_reason(plan) -> str | None:
 
 
 def _controller_reason(plan, hosts) -> str | None:
-    from .host import InProcessHost
+    from .host import BatchMemberHost, InProcessHost
     from .kernel_laws import NotCompiled, law_params, port_reason
     if plan.controllers and len(hosts) != len(plan.controllers):
         return "controllers run in Python"
     for c, host in zip(plan.controllers, hosts):
-        if type(host) is not InProcessHost:
+        if isinstance(host, BatchMemberHost):
+            rt = host.group.runtimes[host.member]
+            if rt.controller is None:        # a batch plug-in that was never asked to compile
+                return _batch_reason(plan, [host])
+        elif type(host) is not InProcessHost:
             return f"controller {c.name} runs in its own process"
-        rt = host.runtime
+        else:
+            rt = host.runtime
         if rt.transforms:
             return f"controller {c.name} has a scattering block (runs in Python)"
         try:
@@ -233,6 +241,31 @@ def _controller_reason(plan, hosts) -> str | None:
         if why:
             return why
     return None
+
+
+def _batch_reason(plan, hosts) -> str | None:
+    """Agents stepped by a Python batch (cosim.batch) keep the run in the Python loop."""
+    from .host import BatchMemberHost
+    for host in hosts:
+        if isinstance(host, BatchMemberHost):
+            return f"controller {host.name} is stepped by a Python batch ({host.group.describe()})"
+    return None
+
+
+def takes_per_agent(plan, hosts, network) -> bool:
+    """Whether the compiled loop would run these per-agent in-process hosts — then agents
+    are not batched, the compiled laws being faster than a Python batch. Only the shipped
+    laws compile, and their setup has no side effects, so they are set up here to be asked
+    (`InProcessHost.start` does not set them up again)."""
+    from .host import InProcessHost
+    from .kernel_laws import OUT_PORTS
+    if plan.scenario.simulation.engine == "python" or not hosts:
+        return False
+    if not all(type(h) is InProcessHost and h.runtime.cls in OUT_PORTS for h in hosts):
+        return False
+    for h in hosts:
+        h.start()
+    return eligible(plan, hosts, network)[0]
 
 
 def _link_reason(plan, network) -> str | None:

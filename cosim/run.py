@@ -129,16 +129,21 @@ def placement(plan: Plan, carrier: str) -> dict:
             for c in plan.controllers}
 
 
-def make_hosts(plan: Plan, carrier: str, out_dir: Path) -> tuple[list, object | None, list]:
+def make_hosts(plan: Plan, carrier: str, out_dir: Path, network=None) -> tuple[list, object | None, list]:
     """Controller hosts: in-process, or remote processes over the carrier (their logs in
     `<out>/controllers/`); in-process agents of a vectorized plug-in share a batch
-    (cosim.batch) unless `agents.controller.batch = false`. Returns (hosts, session, batches)."""
+    (cosim.batch) unless `agents.controller.batch = false` or the compiled loop runs their
+    law itself. Returns (hosts, session, batches)."""
     if carrier == "inproc":
         hosts, session = [InProcessHost(make_runtime(plan, c)) for c in plan.controllers], None
     else:
         from .remote_host import make_remote_hosts   # noqa: PLC0415 - carriers load only when asked for
         hosts, session = make_remote_hosts(plan, carrier, make_runtime, out_dir)
-    hosts, groups = batch_hosts(hosts, plan.agents is not None and plan.scenario.agents.controller.batch)
+    batch = plan.agents is not None and plan.scenario.agents.controller.batch
+    if batch and network is not None:
+        from .kernel import takes_per_agent
+        batch = not takes_per_agent(plan, hosts, network)
+    hosts, groups = batch_hosts(hosts, batch)
     return hosts, session, groups
 
 
@@ -175,7 +180,7 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
             plant = make_plant(p)
             plants.append(plant)
             plant.start(plan.start_time)
-        hosts, session, batches = make_hosts(plan, carrier, out_dir)
+        hosts, session, batches = make_hosts(plan, carrier, out_dir, network)
         bind_to_network(batches, plan, network)
         for g in batches:        # run.json says which agents one plug-in call stepped
             for name in g.names:

@@ -91,10 +91,13 @@ def scenario(tmp_path, plugin, params, plant, topology, delay, history, extra=""
     return path
 
 
+PYTHON_LOOP = ['simulation.engine="python"']     # the compiled loop would run these laws itself
+
+
 def both(tmp_path, path):
-    """(batch run folder, per-agent run folder) of one scenario."""
-    a = run_scenario(path, tmp_path / "batch", plots=False)
-    b = run_scenario(path, tmp_path / "per_agent", ["agents.controller.batch=false"], plots=False)
+    """(batch run folder, per-agent run folder) of one scenario, in the Python loop."""
+    a = run_scenario(path, tmp_path / "batch", PYTHON_LOOP, plots=False)
+    b = run_scenario(path, tmp_path / "per_agent", PYTHON_LOOP + ["agents.controller.batch=false"], plots=False)
     assert a.status == b.status == "complete", (a.run["error"], b.run["error"])
     assert a.run["controllers"]["c1"]["batch"] == "c1…c4"
     assert "batch" not in b.run["controllers"]["c1"]
@@ -297,3 +300,14 @@ def test_the_batch_key_is_checked(tmp_path, capsys):
     capsys.readouterr()
     assert main(["check", str(path), "--set", "agents.controller.batch=maybe"]) == 2
     assert "agents.controller.batch" in capsys.readouterr().err
+
+
+def test_a_law_the_compiled_loop_runs_is_not_batched(tmp_path):
+    """Batching is for the Python loop: where the compiled loop can run the law itself it
+    does (faster still), with the same bytes as the Python batch."""
+    path = scenario(tmp_path, *LAWS["kuramoto"], *NETWORKS[0])
+    comp = run_scenario(path, tmp_path / "compiled", plots=False)
+    batch = run_scenario(path, tmp_path / "batch", PYTHON_LOOP, plots=False)
+    assert comp.run["engine"] == "compiled" and "batch" not in comp.run["controllers"]["c1"]
+    assert batch.run["engine"] == "python" and batch.run["controllers"]["c1"]["batch"] == "c1…c4"
+    assert (comp.out_dir / "results.parquet").read_bytes() == (batch.out_dir / "results.parquet").read_bytes()
