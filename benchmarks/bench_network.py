@@ -5,7 +5,9 @@ u_i = (K/N) Σ_j sin(θ_j(t − T) − θ_i) with T = 0.1 s on every edge (initi
 hold_initial), step 1 ms, 2 s simulated. Side by side in one invocation:
 
   cosim (compiled)   engine "compiled": plants, delays and the law in cosim/_kernel.c
-  cosim (python)     engine "python": the Python master loop (a shorter run, --python-stop)
+  cosim (python)     engine "python": the Python master loop, one plug-in call per agent
+                     (a shorter run, --python-stop)
+  cosim (batch)      engine "python", the law's batch step: one call per tick for all agents
   numpy              the same model written by hand as a vectorized numpy loop (a ring
                      buffer of past phases, one RK4 step of the constant-input phase
                      equation per step, as the FMU integrates it)
@@ -47,7 +49,7 @@ def thetas(n: int) -> np.ndarray:
 
 
 def ring_scenario(n: int, stop: float, engine: str, record_every: int, controllers: bool = True,
-                  delay: float = DELAY) -> str:
+                  delay: float = DELAY, batch: bool = False) -> str:
     """The ring; without controllers each plant's θ feeds its neighbour's u (profile parts)."""
     fl = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"
     text = f"""
@@ -70,6 +72,7 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
     [agents.controller]
     plugin = "kuramoto"
     parameters = {{ K = {K!r} }}
+    batch = {str(batch).lower()}
 
     [agents.graph]
     topology = "ring"
@@ -227,17 +230,19 @@ def main() -> None:
     steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
     print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
           f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")
-    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'set-up':>7} {'python':>8} {'numpy':>7} "
-          f"{'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'max |Δθ|':>9}")
+    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'set-up':>7} {'python':>8} {'batch':>8} {'numpy':>7} "
+          f"{'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'batch/numpy':>12} {'max |Δθ|':>9}")
     rows = []
     for n in [int(x) for x in args.sizes.split(",")]:
-        best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "numpy": np.inf}
+        best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "batch": np.inf, "numpy": np.inf}
         for _ in range(args.repeat):
             wall, run = run_cosim(ring_scenario(n, args.stop, "compiled", 100))
             assert run["engine"] == "compiled", run["engine_reason"]
             best["compiled"] = min(best["compiled"], wall)
             best["stepping"] = min(best["stepping"], run["stepping_s"])
             best["python"] = min(best["python"], run_cosim(ring_scenario(n, args.python_stop, "python", 100))[0])
+            best["batch"] = min(best["batch"], run_cosim(ring_scenario(n, args.python_stop, "python", 100,
+                                                                       batch=True))[0])
             wall, th = run_numpy(n, steps)
             best["numpy"] = min(best["numpy"], wall)
         dth = float(np.max(np.abs(run["final"] - th)))
@@ -245,13 +250,15 @@ def main() -> None:
         row = {"n": n, "compiled": per_agent_step_us(best["compiled"], n, steps), "compiled_per_step": step_us,
                "setup_s": best["compiled"] - best["stepping"],
                "python": per_agent_step_us(best["python"], n, psteps),
+               "batch": per_agent_step_us(best["batch"], n, psteps),
                "numpy": per_agent_step_us(best["numpy"], n, steps), "max_dtheta": dth}
-        for k in ("compiled", "compiled_per_step", "python"):
+        for k in ("compiled", "compiled_per_step", "python", "batch"):
             row[f"{k}_over_numpy"] = row[k] / row["numpy"]
         rows.append(row)
         print(f"{n:>5} {row['compiled']:>9.3f} {step_us:>9.3f} {row['setup_s']:>6.2f}s {row['python']:>8.2f} "
-              f"{row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× "
-              f"{row['compiled_per_step_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× {dth:>9.1e}")
+              f"{row['batch']:>8.2f} {row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× "
+              f"{row['compiled_per_step_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× "
+              f"{row['batch_over_numpy']:>11.0f}× {dth:>9.1e}")
     result = {"ring": rows}
     if args.profile:
         profile(100, 0.2)
