@@ -8,6 +8,9 @@ hold_initial), step 1 ms, 2 s simulated. Side by side in one invocation:
   cosim (python)     engine "python": the Python master loop, one plug-in call per agent
                      (a shorter run, --python-stop)
   cosim (batch)      engine "python", the law's batch step: one call per tick for all agents
+  cosim (c+batch)    the compiled loop with the law as a user's Python plug-in (a subclass,
+                     so not compiled in C): plants and links in C, the batch step called
+                     from the loop at every tick
   numpy              the same model written by hand as a vectorized numpy loop (a ring
                      buffer of past phases, one RK4 step of the constant-input phase
                      equation per step, as the FMU integrates it)
@@ -49,7 +52,7 @@ def thetas(n: int) -> np.ndarray:
 
 
 def ring_scenario(n: int, stop: float, engine: str, record_every: int, controllers: bool = True,
-                  delay: float = DELAY, batch: bool = False) -> str:
+                  delay: float = DELAY, batch: bool = False, plugin: str = "kuramoto") -> str:
     """The ring; without controllers each plant's θ feeds its neighbour's u (profile parts)."""
     fl = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"
     text = f"""
@@ -70,7 +73,7 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
     start = {{ theta = {fl(thetas(n))} }}
 
     [agents.controller]
-    plugin = "kuramoto"
+    plugin = "{plugin}"
     parameters = {{ K = {K!r} }}
     batch = {str(batch).lower()}
 
@@ -93,6 +96,16 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
         return textwrap.dedent(parts[0]) + "\n".join(parts[1:])
     return textwrap.dedent(text)
 
+
+# the shipped law as a user's plug-in: not compiled in C, so the compiled loop calls its
+# batch step from Python at every tick (the path of any vectorized user plug-in)
+PY_KURAMOTO = """
+from cosim.controllers.kuramoto import Kuramoto
+
+
+class PyKuramoto(Kuramoto):
+    "kuramoto, stepped in Python"
+"""
 
 STEPPING = [0.0]     # wall time of the compiled loop's stepping in the last run
 
@@ -120,6 +133,7 @@ def run_cosim(text: str) -> tuple[float, dict]:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "ring.toml"
         path.write_text(text)
+        (Path(d) / "pykuramoto.py").write_text(PY_KURAMOTO)
         res = run_scenario(path, Path(d) / "out", plots=False)
         res.run["stepping_s"] = STEPPING[0]
         assert res.status == "complete", res.run["error"]
@@ -230,11 +244,13 @@ def main() -> None:
     steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
     print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
           f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")
-    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'set-up':>7} {'python':>8} {'batch':>8} {'numpy':>7} "
-          f"{'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'batch/numpy':>12} {'max |Δθ|':>9}")
+    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'set-up':>7} {'python':>8} {'batch':>8} {'c+batch':>8} "
+          f"{'numpy':>7} {'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'batch/numpy':>12} "
+          f"{'c+batch/numpy':>14} {'max |Δθ|':>9}")
     rows = []
     for n in [int(x) for x in args.sizes.split(",")]:
-        best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "batch": np.inf, "numpy": np.inf}
+        best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "batch": np.inf, "cbatch": np.inf,
+                "numpy": np.inf}
         for _ in range(args.repeat):
             wall, run = run_cosim(ring_scenario(n, args.stop, "compiled", 100))
             assert run["engine"] == "compiled", run["engine_reason"]
@@ -243,6 +259,11 @@ def main() -> None:
             best["python"] = min(best["python"], run_cosim(ring_scenario(n, args.python_stop, "python", 100))[0])
             best["batch"] = min(best["batch"], run_cosim(ring_scenario(n, args.python_stop, "python", 100,
                                                                        batch=True))[0])
+            wall, crun = run_cosim(ring_scenario(n, args.stop, "compiled", 100, batch=True,
+                                                 plugin="pykuramoto:PyKuramoto"))
+            assert crun["engine"] == "compiled" and "batch" in crun["controllers"]["c1"], crun["engine_reason"]
+            assert np.array_equal(crun["final"], run["final"]), "the Python batch differs from the C law"
+            best["cbatch"] = min(best["cbatch"], wall)
             wall, th = run_numpy(n, steps)
             best["numpy"] = min(best["numpy"], wall)
         dth = float(np.max(np.abs(run["final"] - th)))
@@ -251,14 +272,15 @@ def main() -> None:
                "setup_s": best["compiled"] - best["stepping"],
                "python": per_agent_step_us(best["python"], n, psteps),
                "batch": per_agent_step_us(best["batch"], n, psteps),
+               "cbatch": per_agent_step_us(best["cbatch"], n, steps),
                "numpy": per_agent_step_us(best["numpy"], n, steps), "max_dtheta": dth}
-        for k in ("compiled", "compiled_per_step", "python", "batch"):
+        for k in ("compiled", "compiled_per_step", "python", "batch", "cbatch"):
             row[f"{k}_over_numpy"] = row[k] / row["numpy"]
         rows.append(row)
         print(f"{n:>5} {row['compiled']:>9.3f} {step_us:>9.3f} {row['setup_s']:>6.2f}s {row['python']:>8.2f} "
-              f"{row['batch']:>8.2f} {row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× "
+              f"{row['batch']:>8.2f} {row['cbatch']:>8.3f} {row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× "
               f"{row['compiled_per_step_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× "
-              f"{row['batch_over_numpy']:>11.0f}× {dth:>9.1e}")
+              f"{row['batch_over_numpy']:>11.0f}× {row['cbatch_over_numpy']:>13.1f}× {dth:>9.1e}")
     result = {"ring": rows}
     if args.profile:
         profile(100, 0.2)

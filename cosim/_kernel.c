@@ -51,7 +51,8 @@ typedef struct {
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
        LAW_SPRING_CHI = 5,       /* nonlinear_sync with the dynamic spring-damper χ */
-       LAW_TRACKING = 6 };       /* delayed_tracking of point masses */
+       LAW_TRACKING = 6,         /* delayed_tracking of point masses */
+       LAW_PYTHON = 99 };        /* a plug-in stepped in Python, through KModel.py_step */
 enum { CHI_LINEAR = 0, CHI_TANH = 1, CHI_SIN = 2, CHI_SATURATION = 3, CHI_CUBIC = 4 };
 
 typedef struct {
@@ -82,7 +83,11 @@ typedef struct {
 } KCtrl;
 
 enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_GET_ERROR = 5,
-       K_SET_ERROR = 6 };   /* K_FMU_ERROR: the doStep call */
+       K_SET_ERROR = 6, K_PYTHON = 7 };   /* K_FMU_ERROR: the doStep call; K_PYTHON: py_step failed */
+
+/* Steps every LAW_PYTHON controller due at the tick (their outputs into KCtrl.out);
+ * nonzero: it failed, and Python holds the error. */
+typedef int (*py_step_f)(long long tick);
 
 typedef struct {
     int code;
@@ -105,6 +110,7 @@ typedef struct {
     const int *col_kind, *col_src, *col_pos;
     double *rec;           /* rec_cap rows of 1 + ncol */
     long long rec_cap;
+    void *py_step;         /* py_step_f, or NULL without LAW_PYTHON controllers */
 } KModel;
 
 /* sizeof and offsetof of every structure shared with ctypes, for kernel.py to compare */
@@ -129,7 +135,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
         F(KModel, nc), F(KModel, step), F(KModel, t0), F(KModel, tick_s), F(KModel, record_every),
         F(KModel, ncol), F(KModel, col_kind), F(KModel, col_src), F(KModel, col_pos),
-        F(KModel, rec), F(KModel, rec_cap),
+        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step),
     };
     int n = (int)(sizeof v / sizeof v[0]);
     for (int i = 0; i < n && i < cap; i++) out[i] = v[i];
@@ -348,12 +354,19 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }
-        /* controllers due at k, then their outputs are sent */
+        /* controllers due at k (they read only what was delivered before: any order), then
+         * their outputs are sent */
+        int py_due = 0;
         for (int c = 0; c < m->nc; c++) {
             KCtrl *q = &m->C[c];
             if (k % q->period) continue;
+            if (q->law == LAW_PYTHON) { py_due = 1; continue; }
             law_step(q, L, t);
             if (ctrl_check(q, res)) FAIL(K_CTRL_NAN, c, 0);
+        }
+        if (py_due) {
+            int st = ((py_step_f)m->py_step)(k);
+            if (st) FAIL(K_PYTHON, 0, st);
         }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];

@@ -280,11 +280,27 @@ class BatchGroup:
         if self.links is None:
             bufs = gather(self.layout, [v for d in ds for v in d.values], [a for d in ds for a in d.active])
         else:       # read at the first collect: before any output of this tick is sent
-            tick = ds[0]
-            bufs = port_buffers(self.layout, [[l.held for l in port] for port in self.links],
-                                [[l.active(tick) for l in port] for port in self.links]
-                                if self._windowed else None)
+            bufs = self._read_links(ds[0])
         self._deliveries = [None] * len(ds)
+        rows = {name: list(arr) for name, arr in self._compute(t, bufs).items()}
+        if len(rows) == 1:                  # the common case, cheaply
+            (name, vecs), = rows.items()
+            return [{name: v} for v in vecs]
+        if not rows:
+            return [{} for _ in self.names]
+        return [dict(zip(rows, per_agent)) for per_agent in zip(*rows.values())]
+
+    def step_arrays(self, t: float, tick: int) -> dict[str, np.ndarray]:
+        """For an array-based master (the compiled loop): the whole batch at one tick from
+        the bound links, outputs as checked (agents × size) arrays per port."""
+        return self._compute(t, self._read_links(tick))
+
+    def _read_links(self, tick: int):
+        return port_buffers(self.layout, [[l.held for l in port] for port in self.links],
+                            [[l.active(tick) for l in port] for port in self.links]
+                            if self._windowed else None)
+
+    def _compute(self, t: float, bufs) -> dict[str, np.ndarray]:
         inputs = batch_inputs(self.layout, bufs)
         try:
             # overflow to ±inf or NaN is caught by the output check, named; no numpy warning
@@ -295,16 +311,10 @@ class BatchGroup:
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - the plug-in's fault
             raise RunFailure(f"{self.describe()} raised at t = {t:g} s: {type(exc).__name__}: {exc}",
                              component=self.names[0], time=t, traceback=traceback_text(exc)) from exc
-        rows = self._check(t, raw)
-        if len(rows) == 1:                  # the common case, cheaply
-            (name, vecs), = rows.items()
-            return [{name: v} for v in vecs]
-        if not rows:
-            return [{} for _ in self.names]
-        return [dict(zip(rows, per_agent)) for per_agent in zip(*rows.values())]
+        return self._check(t, raw)
 
-    def _check(self, t: float, raw: Any) -> dict[str, list[np.ndarray]]:
-        """Output port → one float64 vector per agent, after checking shape and finiteness;
+    def _check(self, t: float, raw: Any) -> dict[str, np.ndarray]:
+        """Output port → (agents × size) float64 array, after checking shape and finiteness;
         a fault names the agent's controller and the port where it can."""
         n = len(self.names)
         if not isinstance(raw, Mapping):
@@ -335,7 +345,7 @@ class BatchGroup:
                 raise RunFailure(f"controller {self.names[a]!r} output {name!r} is {arr[a].tolist()} "
                                  f"(not finite) at t = {t:g} s ({self.describe()})",
                                  component=self.names[a], variable=name, time=t)
-            rows[name] = list(arr)
+            rows[name] = arr
         return rows
 
 

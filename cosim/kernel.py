@@ -3,13 +3,17 @@ without Python in the loop.
 
 A Python loop over FMI calls and plug-in steps costs microseconds per call; the stepping
 itself of a small FMU, or one Kuramoto term, costs less. For runs with Jacobi stepping,
-Co-Simulation plants at the base step, constant whole-step delays and only in-process
-controllers of the laws `cosim.kernel_laws` knows, the master hands the whole run after
-tick 0 to `_kernel.c` (compiled with the system C compiler on first use, cached by
-source, compiler, flags and machine), which calls the FMUs' own function pointers over
-preallocated buffers and the laws in C. It reproduces the Python master's order of
-operations and floating-point operations exactly; `tests/test_compiled_network.py`
-checks the bytes per law. Anything else runs in the Python loop, and `eligible` says why.
+Co-Simulation plants at the base step, constant whole-step delays and in-process
+controllers, the master hands the whole run after tick 0 to `_kernel.c` (compiled with
+the system C compiler on first use, cached by source, compiler, flags and machine),
+which calls the FMUs' own function pointers over preallocated buffers and runs the laws
+`cosim.kernel_laws` knows in C. Every other in-process plug-in (a user's, a batch, a
+shipped law with a χ C cannot reproduce) is stepped in Python at its ticks through one
+callback per tick (`py_step`), reading what the C links hold; a batch (cosim.batch)
+writes each output port of all its agents with one assignment. It reproduces the Python
+master's order of operations and floating-point operations exactly;
+`tests/test_compiled_network.py` checks the bytes per law and for Python plug-ins.
+Anything else runs in the Python loop, and `eligible` says why.
 """
 
 from __future__ import annotations
@@ -75,7 +79,29 @@ class KModel(ctypes.Structure):
                 ("step", ctypes.c_longlong), ("t0", ctypes.c_double), ("tick_s", ctypes.c_double),
                 ("record_every", ctypes.c_longlong), ("ncol", ctypes.c_int),
                 ("col_kind", P_int), ("col_src", P_int), ("col_pos", P_int),
-                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong)]
+                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong), ("py_step", ctypes.c_void_p)]
+
+
+PY_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_longlong)
+LAW_PYTHON = 99
+
+
+class _HeldLink:
+    """What a link of the compiled loop holds, seen like a network link by a batch: the
+    value (a view of the C buffer, overwritten in place), or None before the first arrival."""
+    __slots__ = ("view", "flags", "index")
+    windows = None
+
+    def __init__(self, view, flags, index):
+        self.view, self.flags, self.index = view, flags, index
+
+    @property
+    def held(self):
+        return self.view if self.flags[self.index] else None
+
+    @staticmethod
+    def active(tick: int) -> bool:
+        return True
 
 
 SHARED = (KPlant, KLink, KCtrl, KResult, KModel)     # in the order cosim_kernel_layout lists them
@@ -189,9 +215,6 @@ def eligible(plan, hosts=(), network=None) -> tuple[bool, str]:
         load_library()
     except (BadInput, OSError) as exc:
         return False, str(exc)
-    batched = _batch_reason(plan, hosts)
-    if batched:
-        return False, batched
     return True, ""
 
 
@@ -216,47 +239,48 @@ def _plant_reason(plan) -> str | None:
 
 
 def _controller_reason(plan, hosts) -> str | None:
-    from .host import BatchMemberHost, InProcessHost
-    from .kernel_laws import NotCompiled, law_params, port_reason
+    """Why these controllers keep the run in the Python loop. Shipped laws the C code
+    reproduces step in C; every other in-process plug-in (a user's, a batch, a shipped law
+    with a χ C cannot reproduce) is stepped in Python from inside the compiled loop."""
     if plan.controllers and len(hosts) != len(plan.controllers):
         return "controllers run in Python"
     for c, host in zip(plan.controllers, hosts):
-        if isinstance(host, BatchMemberHost):
-            rt = host.group.runtimes[host.member]
-            if rt.controller is None:        # a batch plug-in that was never asked to compile
-                return _batch_reason(plan, [host])
-        elif type(host) is not InProcessHost:
+        rt = host_runtime(host)
+        if rt is None:
             return f"controller {c.name} runs in its own process"
-        else:
-            rt = host.runtime
         if rt.transforms:
             return f"controller {c.name} has a scattering block (runs in Python)"
-        try:
-            law_params(c.name, rt.controller)
-        except NotCompiled as exc:
-            return str(exc)
         if c.period % plan.step:
             return f"controller {c.name} has a period that is not a multiple of the step"
-        why = port_reason(c.name, rt)
-        if why:
-            return why
     return None
 
 
-def _batch_reason(plan, hosts) -> str | None:
-    """Agents stepped by a Python batch (cosim.batch) keep the run in the Python loop."""
-    from .host import BatchMemberHost
-    for host in hosts:
-        if isinstance(host, BatchMemberHost):
-            return f"controller {host.name} is stepped by a Python batch ({host.group.describe()})"
-    return None
+def host_runtime(host):
+    """The in-process runtime behind a host (a batch member's own), or None (remote)."""
+    from .host import BatchMemberHost, InProcessHost
+    if isinstance(host, BatchMemberHost):
+        return host.group.runtimes[host.member]
+    return host.runtime if type(host) is InProcessHost else None
+
+
+def c_law(c, host) -> dict | None:
+    """The KCtrl fields of a controller whose law runs in C, or None (stepped in Python)."""
+    from .host import InProcessHost
+    from .kernel_laws import NotCompiled, law_params, port_reason
+    if type(host) is not InProcessHost or host.runtime.controller is None:
+        return None
+    try:
+        p = law_params(c.name, host.runtime.controller)
+    except NotCompiled:
+        return None
+    return None if port_reason(c.name, host.runtime) else p
 
 
 def takes_per_agent(plan, hosts, network) -> bool:
-    """Whether the compiled loop would run these per-agent in-process hosts — then agents
-    are not batched, the compiled laws being faster than a Python batch. Only the shipped
-    laws compile, and their setup has no side effects, so they are set up here to be asked
-    (`InProcessHost.start` does not set them up again)."""
+    """Whether the compiled loop would run these per-agent in-process hosts with every law
+    in C — then agents are not batched, the C laws being faster than a Python batch. Only
+    the shipped laws compile, and their setup has no side effects, so they are set up here
+    to be asked (`InProcessHost.start` does not set them up again)."""
     from .host import InProcessHost
     from .kernel_laws import OUT_PORTS
     if plan.scenario.simulation.engine == "python" or not hosts:
@@ -265,7 +289,8 @@ def takes_per_agent(plan, hosts, network) -> bool:
         return False
     for h in hosts:
         h.start()
-    return eligible(plan, hosts, network)[0]
+    return eligible(plan, hosts, network)[0] and \
+        all(c_law(c, h) is not None for c, h in zip(plan.controllers, hosts))
 
 
 def _link_reason(plan, network) -> str | None:
@@ -330,6 +355,7 @@ class CompiledLoop:
         self._bind_controllers()
         self._bind_links()
         self._bind_record()
+        self._bind_python()
 
     def _bind_plants(self) -> None:
         m, plan = self.m, self.m.plan
@@ -347,19 +373,38 @@ class CompiledLoop:
                                len(spec.outputs), vr, out, spec.period)
 
     def _bind_controllers(self) -> None:
-        from .kernel_laws import LAW_SPRING_CHI, edge_state, law_params
+        from .kernel_laws import LAW_SPRING_CHI, edge_state
         m, plan = self.m, self.m.plan
         self.C = (KCtrl * max(len(plan.controllers), 1))()
         self.ctrl_out = []            # per controller: {port: (offset, size)}, numpy view of out
+        self.in_python = []           # controllers stepped in Python at their ticks (py_step)
+        laws = [c_law(c, h) for c, h in zip(plan.controllers, m.hosts)]
+        sizes = [sum(p.size for p in host_runtime(h).out_ports.values()) for h in m.hosts]
+        # the Python controllers' outputs in one block, so that a batch writes each port of
+        # all its agents with one numpy assignment
+        self.py_block = np.zeros(max(sum(n for n, p in zip(sizes, laws) if p is None), 1))
+        self.py_at = {}
         for j, c in enumerate(plan.controllers):
-            rt = m.hosts[j].runtime
-            p = law_params(c.name, rt.controller)
+            rt = host_runtime(m.hosts[j])
+            p = laws[j]
             ports, at = {}, 0
             for name in rt.out_names:
                 ports[name] = (at, rt.out_ports[name].size)
                 at += rt.out_ports[name].size
             # what the tick-0 step returned
-            out = _doubles([v for name in ports for v in m.ctrl_values[j][name].tolist()])
+            first = [v for name in ports for v in m.ctrl_values[j][name].tolist()]
+            if p is None:
+                o = self.py_at[j] = sum(sizes[i] for i in self.in_python)
+                self.in_python.append(j)
+                view = self.py_block[o:o + at]
+                view[:] = first
+                self.ctrl_out.append((ports, view))
+                arrays = dict(port_at=_ints([o for o, _ in ports.values()]))
+                self._keep.append(arrays)
+                self.C[j] = KCtrl(law=LAW_PYTHON, period=c.period, n_out=at, n_ports=len(ports),
+                                  out=ctypes.cast(self.py_block.ctypes.data + 8 * o, P_dbl), **arrays)
+                continue
+            out = _doubles(first)
             self.ctrl_out.append((ports, np.frombuffer(out, dtype=np.float64)[:at]))
             nbr = [k for k, s in enumerate(c.slots) if s.port == "nbr"]
             y_slot = next(k for k, s in enumerate(c.slots) if s.port == "y")
@@ -382,6 +427,7 @@ class CompiledLoop:
         m, plan = self.m, self.m.plan
         self.links = plan.links
         self.L = (KLink * max(len(self.links), 1))()
+        self._keep_held = [None] * len(self.links)
         for l in self.links:
             net = m.net.links[l.index]
             dticks = _delay_ticks(net)
@@ -407,10 +453,71 @@ class CompiledLoop:
                 ring[i * l.size:(i + 1) * l.size] = value.tolist()
                 full[i] = 1
             held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
+            self._keep_held[l.index] = held
             arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full, held)
             self._keep.append(arrays)
             self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, arrays[0], arrays[1], dticks,
                                     ring, full, slots, held, int(net.held is not None), 0, 0)
+
+    def _bind_python(self) -> None:
+        """The controllers stepped in Python read what the C links hold: a numpy view of each
+        link's held value and its has_held flag (a strided view into the KLink array)."""
+        self._py_error: BaseException | None = None
+        self._py_step = PY_STEP(self._python_step)
+        if not self.in_python:
+            return
+        m = self.m
+        views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
+                 for li, l in enumerate(self.links)]
+        stride = ctypes.sizeof(KLink) // 4
+        flags = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
+        self._held = [_HeldLink(views[li], flags, li) for li in range(len(self.links))]
+        from .host import BatchMemberHost
+        single = [j for j in self.in_python if not isinstance(m.hosts[j], BatchMemberHost)]
+        self._due = [(j, m.plan.controllers[j].period) for j in single]
+        self._slots = {j: [self._held[li] for li in m.slot_links[j]] for j in single}
+        self._active = {j: [True] * len(m.slot_links[j]) for j in single}
+        groups = {id(m.hosts[j].group): m.hosts[j].group for j in self.in_python if j not in single}
+        self._groups = []
+        for g in groups.values():       # a batch reads its members' slots from the C links
+            members = [m.cidx[name] for name in g.names]
+            g.bind(self._held, [m.slot_links[j] for j in members])
+            # per port, where each member's values go in the block (agent-major, as step_arrays)
+            where = {name: np.concatenate([self.py_at[j] + self.ctrl_out[j][0][name][0] + np.arange(n)
+                                           for j in members])
+                     for name, (_, n) in self.ctrl_out[members[0]][0].items()}
+            self._groups.append((g, m.plan.controllers[members[0]].period, where))
+
+    def _python_step(self, tick: int) -> int:
+        """py_step: submit to every Python controller due at the tick, then collect (the
+        master's order), their outputs into the C buffers. An error is kept for _fail."""
+        from .runtime import Delivery
+        m = self.m
+        if m.stop_requested:       # SIGTERM: end the stretch here, not at the end of the chunk
+            return 2
+        try:
+            t = m.at(tick)
+            block = self.py_block
+            for g, period, where in self._groups:
+                if tick % period == 0:
+                    for name, arr in g.step_arrays(t, tick).items():
+                        block[where[name]] = arr.ravel()
+            due = [j for j, period in self._due if tick % period == 0]
+            for j in due:
+                host = m.hosts[j]
+                if getattr(host, "reads_links", False):
+                    host.submit(tick, t, None)
+                else:
+                    host.submit(tick, t, Delivery([s.held for s in self._slots[j]], self._active[j]))
+            for j in due:
+                out = m.hosts[j].collect()
+                ports, buf = self.ctrl_out[j]
+                for name, (o, n) in ports.items():
+                    buf[o:o + n] = out[name]
+            return 0
+        except BaseException as exc:  # noqa: BLE001 - raised again in Python by _fail
+            self._py_error = exc
+            return 1
 
     def _bind_record(self) -> None:
         m = self.m
@@ -429,7 +536,8 @@ class CompiledLoop:
         buf = np.zeros((rows_cap, self.ncol + 1))
         model = KModel(self.P, len(m.plants), self.L, len(self.links), self.C, len(plan.controllers),
                        plan.step, plan.start_time, plan.clock.tick, m.record_every, self.ncol,
-                       self.col_kind, self.col_src, self.col_pos, buf.ctypes.data_as(P_dbl), rows_cap)
+                       self.col_kind, self.col_src, self.col_pos, buf.ctypes.data_as(P_dbl), rows_cap,
+                       ctypes.cast(self._py_step, ctypes.c_void_p) if self.in_python else None)
         res = KResult()
         tick = tick0
         plant_steps = 0
@@ -480,6 +588,11 @@ class CompiledLoop:
         """The error the Python loop raises for the same failure, from the kernel's code."""
         m = self.m
         t = m.at(res.tick)
+        if res.code == 7:          # a controller stepped in Python failed: its own error
+            err, self._py_error = self._py_error, None
+            if err is None:        # a stop was requested (the run ends interrupted)
+                return
+            raise err
         if res.code == 4:          # the runtime's own check names the controller and output
             ports, out = self.ctrl_out[res.plant]
             m.hosts[res.plant].runtime._check(t, {name: out[o:o + n].copy()

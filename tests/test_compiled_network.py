@@ -278,22 +278,45 @@ def test_a_plant_that_overflows_fails_the_same_way(tmp_path):
 @pytest.mark.parametrize("change,reason", [
     ('delay = { model = "jitter", mean = 0.01, std = 0.002 }', "random or time-varying delay"),
     ('loss = { model = "bernoulli", p = 0.1 }', "loss"),
-    ("chi_tanh", "χ = tanh runs in Python"),
-    ("plugin_user", "plugins_for_tests.FaultySync) is not a compiled law"),
 ])
 def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, reason):
     text = OSC.format(engine="auto", stop=0.01, law="nonlinear_sync", params='{ chi = "linear" }',
                       topology="ring", history="hold_initial", delay=0.0)
-    if change == "chi_tanh":
-        text = text.replace('chi = "linear"', 'chi = "tanh"')
-    elif change == "plugin_user":
-        text = text.replace('plugin = "nonlinear_sync"\nparameters = { chi = "linear" }',
-                            'plugin = "plugins_for_tests:FaultySync"\nparameters = { K = 1.0 }')
-    else:
-        text = text.replace("delay = 0.0", change)
+    text = text.replace("delay = 0.0", change)
     res = run_scenario(write(tmp_path, text), tmp_path / "out", plots=False)
     assert res.status == "complete", res.run["error"]
     assert res.run["engine"] == "python" and reason in res.run["engine_reason"], res.run["engine_reason"]
+
+
+PYTHON_LAWS = [      # stepped in Python from inside the compiled loop, per agent or as a batch
+    ("nonlinear_sync", '{ chi = "tanh", K = 1.5 }', "true"),           # numpy's tanh: not in C
+    ("nonlinear_sync", '{ chi = "cubic", K = 0.7 }', "false"),
+    ("plugins_for_tests:FaultySync", "{ K = 1.0 }", "true"),            # a user's plug-in
+    ("plugins_for_tests:FaultySync", "{ K = 1.0 }", "false"),
+]
+
+
+@pytest.mark.parametrize("history,delay", [("none", 0.013), ("hold_initial", 0.0), ("zero", 0.001)])
+@pytest.mark.parametrize("law,params,batch", PYTHON_LAWS)
+def test_python_plugins_step_inside_the_compiled_loop_with_the_same_bytes(tmp_path, law, params, batch,
+                                                                          history, delay):
+    text = OSC + "\n"
+    text = text.replace("[agents.graph]", f"batch = {batch}\n\n[agents.graph]")
+    py, cc = both_engines(tmp_path, text, stop=0.1, law=law, params=params, topology="complete",
+                          history=history, delay=delay)
+    assert_same(py, cc)
+    assert cc.run["engine_reason"] is None
+    assert ("batch" in cc.run["controllers"]["c1"]) == (batch == "true" and law == "nonlinear_sync")
+
+
+def test_a_python_plugin_that_raises_inside_the_compiled_loop_fails_naming_it(tmp_path):
+    text = OSC.replace("stop_time = {stop}", "stop_time = 0.1\nrecord_every = 2")
+    params = '{ K = 1.0, at = 0.051, mode = "raise" }'
+    py, cc = both_engines(tmp_path, text, law="plugins_for_tests:FaultySync", params=params,
+                          topology="ring", history="hold_initial", delay=0.002)
+    assert_same(py, cc, status="failed")
+    assert cc.run["error"]["component"] == "c1" and "raised at t = 0.051 s" in cc.run["error"]["message"]
+    assert pq.read_table(cc.out_dir / "results.parquet").num_rows == 26      # t = 0, 0.002, …, 0.05
 
 
 def test_structures_are_checked_against_the_c_side(monkeypatch):
