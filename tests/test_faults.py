@@ -90,9 +90,12 @@ start = { q = 1.0 }
 def _start(tmp_path):
     path = write(tmp_path, LONG)
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    # Ctrl-C in a terminal: SIGINT at its default, also when the suite itself runs as a
+    # background job (a shell starts those with SIGINT ignored, and children inherit that)
     proc = subprocess.Popen([sys.executable, "-m", "cosim", "orchestrate", str(path), "--out",
                              str(tmp_path / "o"), "--quiet"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     parts = tmp_path / "o" / "results.parquet.parts"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and len(list(parts.glob("part-*.parquet"))) < 3:
