@@ -383,7 +383,8 @@ class CompiledLoop:
         # the Python controllers' outputs in one block, so that a batch writes each port of
         # all its agents with one numpy assignment
         self.py_block = np.zeros(max(sum(n for n, p in zip(sizes, laws) if p is None), 1))
-        self.py_at = {}
+        self.py_at = {}               # controller → where its outputs start in the block
+        free = 0
         for j, c in enumerate(plan.controllers):
             rt = host_runtime(m.hosts[j])
             p = laws[j]
@@ -394,7 +395,8 @@ class CompiledLoop:
             # what the tick-0 step returned
             first = [v for name in ports for v in m.ctrl_values[j][name].tolist()]
             if p is None:
-                o = self.py_at[j] = sum(sizes[i] for i in self.in_python)
+                o = self.py_at[j] = free
+                free += at
                 self.in_python.append(j)
                 view = self.py_block[o:o + at]
                 view[:] = first
@@ -505,7 +507,7 @@ class CompiledLoop:
             due = [j for j, period in self._due if tick % period == 0]
             for j in due:
                 host = m.hosts[j]
-                if getattr(host, "reads_links", False):
+                if host.reads_links:
                     host.submit(tick, t, None)
                 else:
                     host.submit(tick, t, Delivery([s.held for s in self._slots[j]], self._active[j]))
