@@ -75,6 +75,7 @@ import importlib.abc
 import importlib.machinery
 import importlib.util
 import inspect
+import os
 import sys
 import threading
 from dataclasses import dataclass, field
@@ -250,7 +251,7 @@ def load_controller_class(spec: str, where: str = "controller.plugin",
             raise BadInput(f"{where} = {spec!r}: module {module_name!r} has no {attr!r}"
                            + did_you_mean(attr, names))
     else:
-        eps = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+        eps = installed_controllers()
         if spec not in eps:
             raise BadInput(f"{where} = {spec!r}: no controller plug-in of that name"
                            + did_you_mean(spec, eps) + '; give an entry-point name or "module:Class"')
@@ -324,6 +325,31 @@ def _exec_top_level(name: str, spec) -> None:
         raise
 
 
+def _path_signature() -> tuple:
+    """sys.path with each folder's modification time: installing or removing a
+    distribution adds or removes its .dist-info folder in one of them."""
+    sig = []
+    for entry in sys.path:
+        try:
+            sig.append((entry, os.stat(entry or ".").st_mtime_ns))
+        except OSError:
+            sig.append((entry, None))
+    return tuple(sig)
+
+
+_INSTALLED: list = [None, {}]        # [path signature, {name: EntryPoint}]
+
+
+def installed_controllers() -> dict:
+    """Entry-point name → EntryPoint of every installed controller plug-in. Scanning the
+    installed distributions costs milliseconds, and an [agents] block resolves one plug-in
+    per agent, so the scan is kept while sys.path and its folders are unchanged."""
+    sig = _path_signature()
+    if _INSTALLED[0] != sig:
+        _INSTALLED[:] = [sig, {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}]
+    return _INSTALLED[1]
+
+
 def available_controllers() -> dict[str, str]:
     """Entry-point name → 'module:Class' of every installed controller plug-in."""
-    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return {name: ep.value for name, ep in installed_controllers().items()}

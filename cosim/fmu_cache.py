@@ -8,6 +8,12 @@ the user and writable by nobody else (checked every time), under the SHA-256 of 
 archive: a changed FMU is a new entry, an entry is only used once completely unpacked
 (renamed into place atomically, with a marker file). Entries unused for `MAX_AGE_DAYS`
 are removed when a new one is made, and at most `MAX_ENTRIES` are kept.
+
+An [agents] block resolves the same FMU for every agent, so what only depends on the
+file is remembered per process: the unpacked folder and the parsed modelDescription.xml
+by the file's identity (path, size, modification time, inode — a replaced or rewritten
+FMU is read again), and a built-in model's FMU path by the stat of every source file it
+is built from (an edited model.c or model.toml is built again).
 """
 
 from __future__ import annotations
@@ -51,14 +57,53 @@ def _private_dir(path: Path) -> None:
                        f"refusing to load FMU binaries from it; run chmod go-w {path}")
 
 
+def file_key(path: Path) -> tuple:
+    """What identifies a file's content without reading it: a rewrite changes the size or
+    the modification time, a replacement (rename over it) the inode."""
+    st = os.stat(path)
+    return (str(path), st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev)
+
+
+class _FileMemo:
+    """Per-process results of a function of a file's content, by `file_key`."""
+
+    def __init__(self, limit: int = 256):
+        self.limit, self.values = limit, {}
+
+    def get(self, key, make):
+        if key in self.values:
+            return self.values[key]
+        if len(self.values) >= self.limit:
+            self.values.clear()
+        value = self.values[key] = make()
+        return value
+
+
+_UNPACKED = _FileMemo()
+_DESCRIPTIONS = _FileMemo()
+_BUILTINS = _FileMemo()
+
+
 def unpacked(fmu: Path, where: str) -> Path:
     """The folder holding the unpacked `fmu`, unpacking it on first use."""
+    try:
+        key = file_key(fmu)
+    except OSError as exc:
+        raise BadInput(f"{where} = {str(fmu)!r}: cannot read the FMU: {exc.strerror}") from None
+    root = cache_root()
+    _private_dir(root)              # every time: the folder's owner and mode may change
+    target = _UNPACKED.get((key, str(root)), lambda: _unpack(fmu, root, where))
+    if not (target / MARKER).is_file():         # removed since (cleanup by another run)
+        _UNPACKED.values.pop((key, str(root)), None)
+        target = _UNPACKED.get((key, str(root)), lambda: _unpack(fmu, root, where))
+    return target
+
+
+def _unpack(fmu: Path, root: Path, where: str) -> Path:
     try:
         digest = _sha256(fmu)
     except OSError as exc:
         raise BadInput(f"{where} = {str(fmu)!r}: cannot read the FMU: {exc.strerror}") from None
-    root = cache_root()
-    _private_dir(root)
     target = root / f"{digest[:32]}"
     if (target / MARKER).is_file():
         os.utime(target)            # last use, for the cleanup
@@ -79,6 +124,42 @@ def unpacked(fmu: Path, where: str) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
     cleanup(root)
     return target
+
+
+def model_description(fmu: Path):
+    """fmpy's parsed modelDescription.xml of an FMU, shared by every plant of that file
+    (read-only: nothing in cosim changes it); fmpy's exceptions pass through."""
+    from fmpy import read_model_description
+    return _DESCRIPTIONS.get(file_key(fmu), lambda: read_model_description(str(fmu), validate=False))
+
+
+def builtin_fmu(ref: str, fmi_version: int) -> Path:
+    """`cosim.build.builtin_fmu(ref, fmi_version)`, remembered while every file it is built
+    from (the model's folder, the FMI glue, the generator) and the cache settings are
+    unchanged and the built FMU is still there."""
+    from . import build
+    key = (ref, fmi_version, _build_inputs(ref))
+    path = _BUILTINS.get(key, lambda: Path(build.builtin_fmu(ref, fmi_version)))
+    if not path.is_file():
+        _BUILTINS.values.pop(key, None)
+        path = _BUILTINS.get(key, lambda: Path(build.builtin_fmu(ref, fmi_version)))
+    return path
+
+
+def _build_inputs(ref: str) -> tuple:
+    """The stat of every file a built-in model's FMU depends on, and the settings that
+    choose where it comes from."""
+    from . import build, models_builtin
+    root = build.sources_dir()
+    model = build.parse_model_ref(ref)[0]
+    stats = [tuple(os.environ.get(k) for k in (build.ENV_SOURCES, build.ENV_CACHE, build.ENV_PREBUILT))]
+    for folder in (root / model, root / "glue"):
+        for base, dirs, files in os.walk(folder):
+            dirs.sort()
+            for name in sorted(files):
+                stats.append(file_key(os.path.join(base, name)))
+    stats += [file_key(Path(build.__file__)), file_key(Path(models_builtin.__file__))]
+    return tuple(stats)
 
 
 def cleanup(root: Path | None = None, max_age_days: float = MAX_AGE_DAYS,
@@ -117,4 +198,4 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-__all__ = ["unpacked", "cleanup", "cache_root"]
+__all__ = ["unpacked", "cleanup", "cache_root", "model_description", "builtin_fmu", "file_key"]

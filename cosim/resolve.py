@@ -304,7 +304,8 @@ def fmu_path(spec: PlantSpec, base: Path, where: str) -> tuple[Path, str | None]
         if not path.exists():
             raise BadInput(f"{where}.fmu = {fmu!r}: no such file ({path})")
         return path, None
-    from .build import BUILTIN_MODELS, builtin_fmu
+    from .build import BUILTIN_MODELS
+    from .fmu_cache import builtin_fmu
     name, _, variant = fmu.partition("@")
     if name not in BUILTIN_MODELS:
         raise BadInput(f"{where}.fmu = {fmu!r}: not a built-in model" +
@@ -313,9 +314,9 @@ def fmu_path(spec: PlantSpec, base: Path, where: str) -> tuple[Path, str | None]
 
 
 def model_description(path: Path, fmu: str, where: str):
-    from fmpy import read_model_description
+    from .fmu_cache import model_description
     try:
-        return read_model_description(str(path), validate=False)
+        return model_description(path)
     except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken FMU
         raise BadInput(f"{where}.fmu = {fmu!r}: cannot read the model description of {path}: {exc}") from None
 
@@ -357,8 +358,15 @@ def apply_default_experiment(sc: Scenario, base: Path) -> None:
                        f"{sim.stop_time!r} s")
 
 
-def resolve_fmu(spec: PlantSpec, base: Path, where: str, step_ticks: int, clock: Clock) -> PlantPlan:
-    path, builtin = fmu_path(spec, base, where)
+def resolve_fmu(spec: PlantSpec, base: Path, where: str, step_ticks: int, clock: Clock,
+                paths: dict | None = None) -> PlantPlan:
+    """`paths`: the FMU files found so far in this resolution, by (fmu, fmi_version) —
+    the agents of a block share one."""
+    paths = {} if paths is None else paths
+    key = (spec.fmu, spec.fmi_version)
+    if key not in paths:
+        paths[key] = fmu_path(spec, base, where)
+    path, builtin = paths[key]
     fmu = spec.fmu
     md = model_description(path, fmu, where)
     version = 3 if md.fmiVersion.startswith("3") else 2 if md.fmiVersion.startswith("2") else 0
@@ -472,18 +480,22 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
         ctrl_spec += ac
         conns += aconn
     names = [p.name for p in plants_spec] + [c.name for c in ctrl_spec]
+    seen: set[str] = set()
     for nm in names:
-        if names.count(nm) > 1:
+        if nm in seen:
             raise BadInput(f"{source}: component name {nm!r} is used twice (plants and controllers "
                            "share one name space; [agents] uses p1…pN and c1…cN)")
         if "." in nm or not nm:
             raise BadInput(f"{source}: component name {nm!r} must be non-empty and contain no '.'")
+        seen.add(nm)
 
     if not plants_spec:
         raise BadInput("the scenario has no plants: add a [[plant]] or an [agents] section")
-    plants = [resolve_fmu(p, base, f"plant[{p.name}]", step, clock) for p in plants_spec]
+    paths: dict = {}
+    plants = [resolve_fmu(p, base, f"plant[{p.name}]", step, clock, paths) for p in plants_spec]
     by_plant = {p.name: p for p in plants}
     controllers: list[ControllerPlan] = []
+    agent_of = {name: a for a, name in enumerate(agents["controllers"], 1)} if agents else {}
     for c in ctrl_spec:
         where = f"controller[{c.name}]"
         cls = load_controller_class(c.plugin, f"{where}.plugin", search=plugin_path)
@@ -506,7 +518,7 @@ def _resolve(sc: Scenario, source: str | Path) -> Plan:
         except Exception as exc:  # noqa: BLE001 - the plug-in rejects its parameters
             raise BadInput(f"{where}.parameters: plug-in {c.plugin!r} cannot declare its ports "
                            f"with them: {type(exc).__name__}: {exc}") from None
-        agent = agents["controllers"].index(c.name) + 1 if agents and c.name in agents["controllers"] else None
+        agent = agent_of.get(c.name)
         plan_c = ControllerPlan(c.name, c.plugin, cls, params, c.process, period, c.plant, ins, outs,
                                 {}, agent=agent)
         if agent is not None and agents.get("scattering_neighbours"):
@@ -593,7 +605,6 @@ def _end(refs: list[str], role: str, by_plant, by_ctrl, where: str, other: list[
         raise BadInput(f"{where}.{role} = {refs!r}: a vector end must name one component")
     comp = pairs[0][0]
     names = [v for _, v in pairs]
-    known = list(by_plant) + list(by_ctrl)
     if comp in by_plant:
         p = by_plant[comp]
         allowed = p.outputs if role == "from" else p.inputs
@@ -621,7 +632,8 @@ def _end(refs: list[str], role: str, by_plant, by_ctrl, where: str, other: list[
             raise BadInput(f"{where}.{role} = {refs[0]!r}: controller {comp!r} ({c.plugin}) has no "
                            f"{kind} port {names[0]!r}" + did_you_mean(names[0], ports))
         return End("controller", comp, names)
-    raise BadInput(f"{where}.{role} = {refs[0]!r}: no component named {comp!r}" + did_you_mean(comp, known))
+    raise BadInput(f"{where}.{role} = {refs[0]!r}: no component named {comp!r}"
+                   + did_you_mean(comp, [*by_plant, *by_ctrl]))
 
 
 def _array_elements(p: PlantPlan, name: str, allowed: list[str]) -> list[str]:
@@ -647,8 +659,10 @@ def _check_types(src: End, dst: End, by_plant, by_ctrl, where: str) -> None:
 
 
 def signal_kinds(plan_or_plants, component: str, names: list[str]) -> list[str]:
-    """The kinds (real / integer / boolean) of a plant end's elements."""
-    p = {q.name: q for q in plan_or_plants}[component]
+    """The kinds (real / integer / boolean) of a plant end's elements (plants: a list, or
+    a dict by name)."""
+    by_name = plan_or_plants if isinstance(plan_or_plants, dict) else {q.name: q for q in plan_or_plants}
+    p = by_name[component]
     return [p.elements[n].type.kind for n in names]
 
 
@@ -680,7 +694,7 @@ def _resolve_link(index: int, cn: _Conn, by_plant, by_ctrl, sc: Scenario, clock:
         dst.slot = len(c.slots)
         kind = "real"
         if src.kind == "plant":
-            kinds = set(signal_kinds(by_plant.values(), src.component, src.names))
+            kinds = set(signal_kinds(by_plant, src.component, src.names))
             kind = kinds.pop() if len(kinds) == 1 else "real"
         c.slots.append(Slot(dst.names[0], size, src.component, cn.weight, dict(cn.meta), kind))
     where = f"{cn.where}.delay"
