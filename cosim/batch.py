@@ -197,6 +197,21 @@ def batch_inputs(layout: BatchLayout, bufs: Mapping[str, tuple[np.ndarray, np.nd
     return inputs
 
 
+class _BlockPort:
+    """Where one input port's connections are in a block of held values: `index` (n × size)
+    into the block, `link` (n,) whose has-held flag says present, `unconnected` (n,) the rows
+    with no link (None when every row has one)."""
+    __slots__ = ("name", "index", "link", "unconnected")
+
+    def __init__(self, port: PortLayout, links: np.ndarray, at: np.ndarray):
+        none = links < 0                # flat number -1 picked the trailing -1
+        self.name = port.name
+        self.link = np.where(none, 0, links)
+        self.unconnected = none if none.any() else None
+        self.index = at[self.link][:, None] + np.arange(port.size, dtype=_I)
+        self.index[none] = 0            # no link: any element (zeroed), inside the block
+
+
 class _NoLink:
     """Where an agent has no connection into a single port: never delivers."""
     held = None
@@ -228,6 +243,7 @@ class BatchGroup:
         self._t = 0.0
         self._started = self._stopped = False
         self.links = None
+        self._block = None
 
     def bind(self, links: Sequence, slot_links: Sequence[Sequence[int]]) -> None:
         """Read the members' slots straight from the network's links (index per member
@@ -236,6 +252,14 @@ class BatchGroup:
         self.links = [[links[flat_links[i]] if i >= 0 else _NO_LINK for i in flat]
                       for flat in self.layout.flat_lists]       # per port, its links in order
         self._windowed = any(links[li].windows is not None for li in flat_links)
+
+    def bind_block(self, block: np.ndarray, flags: np.ndarray, at: np.ndarray,
+                   slot_links: Sequence[Sequence[int]]) -> None:
+        """For an array-based master (the compiled loop): link i holds block[at[i]:at[i+1]]
+        (in place, overwritten as values arrive), present where flags[i] != 0. Each port is
+        then gathered with one indexing of the block per tick (`_read_block`)."""
+        flat_links = np.array([li for member in slot_links for li in member] + [-1], dtype=_I)
+        self._block = (block, flags, [_BlockPort(p, flat_links[p.flat], at) for p in self.layout.ports])
 
     def describe(self) -> str:
         return f"controllers {self.label} (batch of {self.cls.__name__}, {len(self.names)} agents)"
@@ -293,7 +317,22 @@ class BatchGroup:
     def step_arrays(self, t: float, tick: int) -> dict[str, np.ndarray]:
         """For an array-based master (the compiled loop): the whole batch at one tick from
         the bound links, outputs as checked (agents × size) arrays per port."""
-        return self._compute(t, self._read_links(tick))
+        return self._compute(t, self._read_links(tick) if self._block is None else self._read_block())
+
+    def _read_block(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """`port_buffers` from the bound block: a port's rows are block[index], present
+        where its link has delivered (rows not present are 0, as `port_buffers` makes them)."""
+        block, flags, ports = self._block
+        bufs = {}
+        for p in ports:
+            buf = block[p.index]
+            present = flags[p.link] != 0
+            if p.unconnected is not None:
+                present &= ~p.unconnected
+            if not present.all():
+                buf[~present] = 0.0
+            bufs[p.name] = (buf, present)
+        return bufs
 
     def _read_links(self, tick: int):
         return port_buffers(self.layout, [[l.held for l in port] for port in self.links],

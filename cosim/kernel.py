@@ -429,7 +429,7 @@ class CompiledLoop:
         m, plan = self.m, self.m.plan
         self.links = plan.links
         self.L = (KLink * max(len(self.links), 1))()
-        self._keep_held = [None] * len(self.links)
+        self._alloc_held()
         for l in self.links:
             net = m.net.links[l.index]
             dticks = _delay_ticks(net)
@@ -454,12 +454,28 @@ class CompiledLoop:
                 i = (sent // plan.step) % slots
                 ring[i * l.size:(i + 1) * l.size] = value.tolist()
                 full[i] = 1
-            held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
-            self._keep_held[l.index] = held
-            arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full, held)
+            held = self._held_of(l.index, net.held)
+            arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full)
             self._keep.append(arrays)
             self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, arrays[0], arrays[1], dticks,
                                     ring, full, slots, held, int(net.held is not None), 0, 0)
+
+    def _alloc_held(self) -> None:
+        """Every link's held value in one block, link by link (`held_at[i]`: where link i's
+        starts), so that a batch gathers a port from it with one indexing per tick."""
+        sizes = np.zeros(len(self.links) + 1, dtype=np.int64)
+        for l in self.links:
+            sizes[l.index + 1] = l.size
+        self.held_at = np.cumsum(sizes)
+        self.held_block = np.zeros(max(int(self.held_at[-1]), 1))
+
+    def _held_of(self, index: int, initial) -> P_dbl:
+        """KLink.held of link `index`: its place in the block, holding `initial` (what the
+        network holds after tick 0; None: nothing yet, zeros)."""
+        o = int(self.held_at[index])
+        if initial is not None:
+            self.held_block[o:o + len(initial)] = initial
+        return ctypes.cast(self.held_block.ctypes.data + 8 * o, P_dbl)
 
     def _bind_python(self) -> None:
         """The controllers stepped in Python read what the C links hold: a numpy view of each
@@ -469,11 +485,10 @@ class CompiledLoop:
         if not self.in_python:
             return
         m = self.m
-        views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
-                 for li, l in enumerate(self.links)]
+        block, at = self.held_block, self.held_at
         stride = ctypes.sizeof(KLink) // 4
         flags = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
-        self._held = [_HeldLink(views[li], flags, li) for li in range(len(self.links))]
+        self._held = [_HeldLink(block[at[li]:at[li + 1]], flags, li) for li in range(len(self.links))]
         from .host import BatchMemberHost
         single = [j for j in self.in_python if not isinstance(m.hosts[j], BatchMemberHost)]
         self._due = [(j, m.plan.controllers[j].period) for j in single]
@@ -481,9 +496,9 @@ class CompiledLoop:
         self._active = {j: [True] * len(m.slot_links[j]) for j in single}
         groups = {id(m.hosts[j].group): m.hosts[j].group for j in self.in_python if j not in single}
         self._groups = []
-        for g in groups.values():       # a batch reads its members' slots from the C links
+        for g in groups.values():       # a batch gathers its members' slots from the block
             members = [m.cidx[name] for name in g.names]
-            g.bind(self._held, [m.slot_links[j] for j in members])
+            g.bind_block(block, flags, at, [m.slot_links[j] for j in members])
             # per port, where each member's values go in the block (agent-major, as step_arrays)
             where = {name: np.concatenate([self.py_at[j] + self.ctrl_out[j][0][name][0] + np.arange(n)
                                            for j in members])
