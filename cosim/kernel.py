@@ -358,19 +358,23 @@ class CompiledLoop:
         self._bind_python()
 
     def _bind_plants(self) -> None:
+        """Every plant's output buffer and value references in one block each (two
+        allocations for any number of plants), `outs[i]` a view of plant i's outputs."""
         m, plan = self.m, self.m.plan
         self.P = (KPlant * len(m.plants))()
-        self.outs = []             # numpy views of the plants' output buffers
-        self._keep = []
-        for i, plant in enumerate(m.plants):
+        self._keep = []            # ctypes arrays the structures point into
+        specs = plan.plants
+        at = np.cumsum([0] + [len(spec.outputs) for spec in specs])
+        self.out_block = np.zeros(max(int(at[-1]), 1))
+        self.vr_block = np.zeros(max(int(at[-1]), 1), dtype=np.uint32)
+        self.outs = [self.out_block[at[i]:at[i + 1]] for i in range(len(specs))]
+        out0, vr0 = self.out_block.ctypes.data, self.vr_block.ctypes.data
+        for i, (plant, spec) in enumerate(zip(m.plants, specs)):
             h = plant.raw_handles()
-            spec = plan.plants[i]
-            vr = _ints([spec.elements[n].var.valueReference for n in spec.outputs], ctypes.c_uint)
-            out = (ctypes.c_double * max(len(vr), 1))()
-            self._keep.append((vr, out))
-            self.outs.append(np.frombuffer(out, dtype=np.float64)[:len(spec.outputs)])
+            self.vr_block[at[i]:at[i + 1]] = [spec.elements[n].var.valueReference for n in spec.outputs]
             self.P[i] = KPlant(h["kind"], h["component"], h["do_step"], h["get"], h["set"],
-                               len(spec.outputs), vr, out, spec.period)
+                               len(spec.outputs), ctypes.cast(vr0 + 4 * int(at[i]), P_uint),
+                               ctypes.cast(out0 + 8 * int(at[i]), P_dbl), spec.period)
 
     def _bind_controllers(self) -> None:
         from .kernel_laws import LAW_SPRING_CHI, edge_state

@@ -7,6 +7,7 @@ closed and run.json written, so a failed or interrupted run keeps its rows and s
 
 from __future__ import annotations
 
+import gc
 import json
 import platform
 import signal
@@ -192,6 +193,10 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
         for h in hosts:
             h.start()
             started.append(h)
+        # what is set up lives until the run ends (for 1000 agents ~600k objects, most of
+        # them fmpy's FMI function wrappers): out of the collector's full passes, which
+        # would otherwise traverse it all (0.4-0.7 s each) wherever they land in the loop
+        gc.freeze()
         master = Master(plan, plants, hosts, network, rec, progress)
         old_handler = _install_sigterm(master)
         res = master.run()
@@ -217,6 +222,7 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
     except Exception as exc:  # noqa: BLE001 - whatever happens, run.json says so
         res.status, res.error = "failed", {"message": f"internal error: {type(exc).__name__}: {exc}"}
     finally:
+        gc.unfreeze()
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
         for h in hosts:
