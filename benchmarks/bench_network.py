@@ -210,6 +210,76 @@ def profile(n: int, stop: float) -> None:
         prev = us
 
 
+def setup_phases(n: int, runs: int) -> dict[str, list[float]]:
+    """Wall time (s) of each phase of `runs` identical compiled runs of the ring in this
+    process: resolve (scenario → plan), plants (instantiate and initialize the FMUs), tick
+    0 (the Python loop's first exchange), bind (CompiledLoop's structures), steps
+    (CompiledLoop.run), and the garbage collector's time and full passes inside tick 0 +
+    bind + steps (the run's `loop_wall_s`)."""
+    import gc
+    import cosim.run as run_mod
+    from cosim.kernel import CompiledLoop
+    from cosim.master import Master
+    marks: dict[str, float] = {}
+    collector = {"t": 0.0, "full": 0, "on": False, "since": 0.0}
+
+    def mark(obj, name, before=None, after=None):
+        f = getattr(obj, name)
+
+        def timed(*a, **k):
+            if before:
+                marks[before] = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                if after:
+                    marks[after] = time.perf_counter()
+                if after == "steps1":      # the loop ends here (results and metrics follow)
+                    collector["on"] = False
+        setattr(obj, name, timed)
+        return f
+
+    def on_gc(phase, info):
+        if not collector["on"]:
+            return
+        if phase == "start":
+            collector["since"] = time.perf_counter()
+        else:
+            collector["t"] += time.perf_counter() - collector["since"]
+            collector["full"] += info["generation"] == 2
+
+    saved = [(run_mod, "resolve", mark(run_mod, "resolve", "resolve0", "resolve1")),
+             (run_mod, "build_network", mark(run_mod, "build_network", None, "plants0")),
+             (run_mod, "make_hosts", mark(run_mod, "make_hosts", "plants1")),
+             (Master, "initialize", mark(Master, "initialize", "tick0", "bind0")),
+             (CompiledLoop, "run", mark(CompiledLoop, "run", "steps0", "steps1"))]
+    out: dict[str, list[float]] = {k: [] for k in ("resolve", "plants", "tick 0", "bind", "steps",
+                                                   "gc in loop", "full gc passes")}
+    gc.callbacks.append(on_gc)
+    real_init = Master.initialize
+
+    def initialize(self):
+        collector.update(t=0.0, full=0, on=True)
+        return real_init(self)
+    Master.initialize = initialize
+    try:
+        for _ in range(runs):
+            run_cosim(ring_scenario(n, 2.0, "compiled", 100))
+            out["resolve"].append(marks["resolve1"] - marks["resolve0"])
+            out["plants"].append(marks["plants1"] - marks["plants0"])
+            out["tick 0"].append(marks["bind0"] - marks["tick0"])
+            out["bind"].append(marks["steps0"] - marks["bind0"])
+            out["steps"].append(marks["steps1"] - marks["steps0"])
+            out["gc in loop"].append(collector["t"])
+            out["full gc passes"].append(collector["full"])
+    finally:
+        gc.callbacks.remove(on_gc)
+        Master.initialize = real_init
+        for obj, name, f in saved:
+            setattr(obj, name, f)
+    return out
+
+
 def peak_memory(n: int, steps: int) -> float:
     """Max RSS (MiB) of a child process running the ring of n agents for `steps` steps."""
     code = textwrap.dedent(f"""
@@ -238,6 +308,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--memory", action="store_true")
+    ap.add_argument("--setup", type=int, default=0, metavar="RUNS",
+                    help="also time each set-up phase of the compiled ring over RUNS identical runs")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     _timed_stepping()
@@ -248,7 +320,7 @@ def main() -> None:
           f"{'numpy':>7} {'compiled/numpy':>15} {'per step/numpy':>15} {'python/numpy':>13} {'batch/numpy':>12} "
           f"{'c+batch/numpy':>14} {'max |Δθ|':>9}")
     rows = []
-    for n in [int(x) for x in args.sizes.split(",")]:
+    for n in [int(x) for x in args.sizes.split(",")] if args.repeat else []:    # --repeat 0: phases only
         best = {"compiled": np.inf, "stepping": np.inf, "python": np.inf, "batch": np.inf, "cbatch": np.inf,
                 "numpy": np.inf}
         for _ in range(args.repeat):
@@ -282,6 +354,13 @@ def main() -> None:
               f"{row['compiled_per_step_over_numpy']:>14.2f}× {row['python_over_numpy']:>12.0f}× "
               f"{row['batch_over_numpy']:>11.0f}× {row['cbatch_over_numpy']:>13.1f}× {dth:>9.1e}")
     result = {"ring": rows}
+    if args.setup:
+        result["setup"] = {}
+        print(f"\nphases of the compiled ring, {args.setup} identical runs: min / median / max (s)")
+        for n in [int(x) for x in args.sizes.split(",")]:
+            phases = result["setup"][n] = setup_phases(n, args.setup)
+            print(f"  N = {n}: " + ", ".join(
+                f"{k} {min(v):.3g}/{float(np.median(v)):.3g}/{max(v):.3g}" for k, v in phases.items()))
     if args.profile:
         profile(100, 0.2)
     if args.memory:
