@@ -127,10 +127,17 @@ def _unpack(fmu: Path, root: Path, where: str) -> Path:
 
 
 def model_description(fmu: Path):
-    """fmpy's parsed modelDescription.xml of an FMU, shared by every plant of that file
-    (read-only: nothing in cosim changes it); fmpy's exceptions pass through."""
+    """fmpy's parsed modelDescription.xml of an FMU; fmpy's exceptions pass through. Each
+    call gets its own description object and interface objects (a plant's flags may be
+    changed, e.g. canGetAndSetFMUstate); the variables, parsed once per file, are shared
+    and read-only."""
+    import copy
     from fmpy import read_model_description
-    return _DESCRIPTIONS.get(file_key(fmu), lambda: read_model_description(str(fmu), validate=False))
+    md = copy.copy(_DESCRIPTIONS.get(file_key(fmu), lambda: read_model_description(str(fmu), validate=False)))
+    for part in ("coSimulation", "modelExchange", "scheduledExecution", "defaultExperiment"):
+        if getattr(md, part, None) is not None:
+            setattr(md, part, copy.copy(getattr(md, part)))
+    return md
 
 
 def builtin_fmu(ref: str, fmi_version: int) -> Path:
