@@ -468,6 +468,25 @@ def make_plant(spec) -> FmuPlant:
     return cls(spec)
 
 
+def start_plants(specs, t0: float, started: list) -> None:
+    """Make and start a plant for each resolved spec, appending it to `started` before it
+    starts (a failure leaves what started for the caller to stop). The garbage collector
+    is paused meanwhile: every FMU instance adds ~500 objects (fmpy's FMI wrappers), and
+    while a thousand start, the collector's full passes over the growing heap cost more
+    than the FMUs themselves; starting plants makes no garbage cycles worth collecting."""
+    import gc
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        for spec in specs:
+            plant = make_plant(spec)
+            started.append(plant)
+            plant.start(t0)
+    finally:
+        if was_on:
+            gc.enable()
+
+
 def probe(plan) -> None:
     """Instantiate and initialize every plant once (then free it): the FMU itself checks
     the scenario's parameters and start values. Raises BadInput for the first refusal."""

@@ -26,7 +26,7 @@ from .errors import BadInput, RunFailure
 from .host import InProcessHost
 from .master import LoopResult, Master
 from .net_build import build_network
-from .plant import make_plant
+from .plant import start_plants
 from .recorder import Recorder
 from .resolve import Plan, record_types, resolve
 from .runtime import ControllerRuntime
@@ -177,10 +177,7 @@ def run_plan(plan: Plan, out_dir: Path, raw: dict, carrier: str,
     old_handler = None
     try:
         network = build_network(plan)
-        for p in plan.plants:
-            plant = make_plant(p)
-            plants.append(plant)
-            plant.start(plan.start_time)
+        start_plants(plan.plants, plan.start_time, plants)
         hosts, session, batches = make_hosts(plan, carrier, out_dir, network)
         bind_to_network(batches, plan, network)
         for g in batches:        # run.json says which agents one plug-in call stepped
