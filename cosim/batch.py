@@ -15,10 +15,11 @@ itself; otherwise one boolean selection per array.
 
 Row k of a port's buffer is the port's k-th connection in `PortLayout.flat` order (agent
 by agent, slots in order; a single port has one row per agent, −1 where an agent has no
-connection). An array-based master (the compiled loop's Python hook) keeps each port's
-connections in such a buffer and calls `batch_inputs(layout, {port: (buffer, present)})`
-directly. The Python master's batch reads the links into the buffers (`port_buffers`); a
-batch handed per-agent `Delivery`s flattens them first (`gather`).
+connection). An array-based master (the compiled loop's Python hook) keeps every link's
+held value in one block (`bind_block`): a port's buffer is then one indexing of the block
+with a precomputed (n × size) index array, its presence mask the links' has-held flags.
+The Python master's batch reads the links into the buffers (`port_buffers`); a batch
+handed per-agent `Delivery`s flattens them first (`gather`).
 """
 
 from __future__ import annotations
