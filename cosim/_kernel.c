@@ -4,7 +4,9 @@
  * coupling laws take part: Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
  * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
  * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
- * spring_damper) and the recorder's rows. It does exactly what cosim/master.py does for
+ * spring_damper) and the recorder's rows. Links with loss or a random or time-varying
+ * delay are "scheduled" (mode 1): their schedule does not depend on the values, so
+ * cosim/kernel_links.py draws it per chunk in Python and C moves the values by it. It does exactly what cosim/master.py does for
  * such a stretch, in the same order and with the same floating-point operations (built
  * with -ffp-contract=off, neighbour sums in slot order from 0.0), so the two give
  * identical bytes; Python keeps everything else.
@@ -46,7 +48,23 @@ typedef struct {
     long long slots;       /* delay / step (0: no delay) */
     double *held;          /* n: what the receiver holds (hold-last) */
     int has_held;          /* 0 before the first arrival under initial history "none" */
+    int mode;              /* 0: the ring of a constant delay, 1: scheduled (sched_send) */
     long long sent, delivered;   /* messages in this stretch (the network's statistics) */
+    /* mode 1: per chunk, whether each message is dropped and which arrivals happen at which
+     * step (cosim/kernel_links.py); the values in flight are kept by message number */
+    double *store;         /* cap * n: message i at i % cap */
+    long long cap;
+    long long msg;         /* messages sent on the link so far (the next one's number) */
+    const signed char *drop;   /* per message of the chunk, from message number drop0 */
+    long long drop0;
+    const long long *ev;   /* n_ev arrivals, in order: key 2·step + phase (0: the delivery
+                            * before the controllers, 1: right after this link sends),
+                            * the message held after it, messages, Σ delay, max delay */
+    long long n_ev, ev_at;
+    long long dropped, delay_sum, delay_max;   /* of this stretch, in ticks */
+    /* a switching schedule (any mode): active at step s is act[s - act0]; NULL: always */
+    const signed char *act;
+    long long act0;
 } KLink;
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
@@ -121,8 +139,10 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KPlant, set), F(KPlant, n_out), F(KPlant, out_vr), F(KPlant, out), F(KPlant, period),
         sizeof(KLink), F(KLink, src_kind), F(KLink, src), F(KLink, dst_kind), F(KLink, dst),
         F(KLink, n), F(KLink, src_pos), F(KLink, dst_vr), F(KLink, delay), F(KLink, ring),
-        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, sent),
-        F(KLink, delivered),
+        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, mode),
+        F(KLink, sent), F(KLink, delivered), F(KLink, store), F(KLink, cap), F(KLink, msg),
+        F(KLink, drop), F(KLink, drop0), F(KLink, ev), F(KLink, n_ev), F(KLink, ev_at),
+        F(KLink, dropped), F(KLink, delay_sum), F(KLink, delay_max), F(KLink, act), F(KLink, act0),
         sizeof(KCtrl), F(KCtrl, law), F(KCtrl, period), F(KCtrl, d), F(KCtrl, y_link),
         F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
         F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
@@ -172,8 +192,38 @@ static int arrive(KModel *m, KLink *q, const double *msg) {
     return 0;
 }
 
+/* A scheduled link's arrival with this key, if it is the next one: the receiver holds the
+ * last message the network would pop (FIFO, or (due, seq) order) and counts them all. */
+static int sched_deliver(KModel *m, KLink *q, long long key) {
+    if (q->ev_at >= q->n_ev || q->ev[5 * q->ev_at] != key) return 0;
+    const long long *e = q->ev + 5 * q->ev_at++;
+    q->delivered += e[2] - 1;             /* arrive counts the one held */
+    q->delay_sum += e[3];
+    if (e[4] > q->delay_max) q->delay_max = e[4];
+    return arrive(m, q, q->store + (size_t)((e[1] % q->cap) * q->n));
+}
+
+/* A scheduled link sends message number msg at step s: dropped, or kept until it arrives;
+ * then what arrives right after a send at s (a plant's link: all of its arrivals at s). */
+static int sched_send(KModel *m, KLink *q, long long s, const double *src) {
+    long long i = q->msg++;
+    q->sent++;
+    if (q->drop[i - q->drop0]) q->dropped++;
+    else {
+        double *dst = q->store + (size_t)((i % q->cap) * q->n);
+        for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
+    }
+    return sched_deliver(m, q, 2 * s + 1);
+}
+
+/* Whether a controller takes a neighbour slot at step s: delivered and active. */
+static int slot_on(const KLink *q, long long s) {
+    return q->has_held && (q->act == NULL || q->act[s - q->act0]);
+}
+
 /* At send step s, the message sent D steps ago on a delayed link arrives. */
 static int link_deliver(KModel *m, KLink *q, long long s) {
+    if (q->mode == 1) return sched_deliver(m, q, 2 * s);
     if (q->slots == 0) return 0;
     long long i = s % q->slots;
     if (!q->full[i]) return 0;
@@ -184,6 +234,7 @@ static int link_deliver(KModel *m, KLink *q, long long s) {
 /* The sender's current value leaves at send step s: at once without delay, else into the
  * slot s % D that link_deliver emptied at this step. */
 static int link_send(KModel *m, KLink *q, long long s, const double *src) {
+    if (q->mode == 1) return sched_send(m, q, s, src);
     double msg[64];
     double *dst = q->slots == 0 ? msg : q->ring + (size_t)((s % q->slots) * q->n);
     for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
@@ -228,11 +279,11 @@ static double gain_at(const KCtrl *c, double t) {
 
 /* nonlinear_sync's spring-damper χ, scalar outputs: u = Σ w (K z + B' e), then the
  * storage Vc = Σ w ½ K z² of every edge seen, then z += h e */
-static void spring_chi_step(KCtrl *c, const KLink *L) {
+static void spring_chi_step(KCtrl *c, const KLink *L, long long s) {
     double y = L[c->y_link].held[0], u = 0.0, vc = 0.0;
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (!q->has_held) continue;
+        if (!slot_on(q, s)) continue;
         if (!c->seen[k]) { c->seen[k] = 1; c->order[c->n_seen++] = k; }
         u += c->nbr_w[k] * (c->K * c->z[k] + c->B * (q->held[0] - y));
     }
@@ -242,7 +293,7 @@ static void spring_chi_step(KCtrl *c, const KLink *L) {
     }
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (q->has_held) c->z[k] += c->h * (q->held[0] - y);
+        if (slot_on(q, s)) c->z[k] += c->h * (q->held[0] - y);
     }
     c->out[0] = u;
     c->out[1] = vc;
@@ -250,13 +301,13 @@ static void spring_chi_step(KCtrl *c, const KLink *L) {
 
 /* delayed_tracking of a point mass, y = [q, q̇]: τ̄ = K Σ w (r_j − r), r = q̇ + λ q, and the
  * preliminary feedback; outputs u = τ, r, ubar = τ̄, Vr = ½ m r² */
-static void tracking_step(KCtrl *c, const KLink *L) {
+static void tracking_step(KCtrl *c, const KLink *L, long long s) {
     const double *y = L[c->y_link].held;
     double lam = c->lam, r = y[1] + lam * y[0], acc = 0.0;
     int present = 0;
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (!q->has_held) continue;
+        if (!slot_on(q, s)) continue;
         present++;
         acc += c->nbr_w[k] * ((q->held[1] + lam * q->held[0]) - r);
     }
@@ -269,12 +320,14 @@ static void tracking_step(KCtrl *c, const KLink *L) {
     c->out[3] = 0.5 * c->mass * (r * r);
 }
 
-static void law_step(KCtrl *c, const KLink *L, double t) {
+/* A law at step s (time t): neighbour slots that are not on are skipped, as
+ * ControllerRuntime.assemble leaves them out of Neighbours. */
+static void law_step(KCtrl *c, const KLink *L, double t, long long s) {
     const double *y = L[c->y_link].held;
-    if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L); return; }
-    if (c->law == LAW_TRACKING) { tracking_step(c, L); return; }
+    if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L, s); return; }
+    if (c->law == LAW_TRACKING) { tracking_step(c, L, s); return; }
     int d = c->d, present = 0;
-    for (int k = 0; k < c->n_nbr; k++) present += L[c->nbr_link[k]].has_held;
+    for (int k = 0; k < c->n_nbr; k++) present += slot_on(&L[c->nbr_link[k]], s);
     double *u = c->out;                       /* port u comes first */
     if (c->law == LAW_SPRING_DAMPER) {        /* y = [x, v]: u has d/2 values */
         int h = d / 2;
@@ -282,7 +335,7 @@ static void law_step(KCtrl *c, const KLink *L, double t) {
             double acc = 0.0;
             for (int k = 0; k < c->n_nbr; k++) {
                 const KLink *q = &L[c->nbr_link[k]];
-                if (!q->has_held) continue;
+                if (!slot_on(q, s)) continue;
                 const double *yj = q->held;
                 acc += c->nbr_w[k] * (c->K * (yj[e] - y[e]) + c->B * (yj[h + e] - y[h + e]));
             }
@@ -297,7 +350,7 @@ static void law_step(KCtrl *c, const KLink *L, double t) {
         double acc = 0.0;
         for (int k = 0; k < c->n_nbr; k++) {
             const KLink *q = &L[c->nbr_link[k]];
-            if (!q->has_held) continue;
+            if (!slot_on(q, s)) continue;
             double yj = q->held[e], w = c->nbr_w[k];
             if (c->law == LAW_KURAMOTO) acc += w * sin(yj - y[e]);
             else if (c->law == LAW_OUTPUT_SYNC) acc += w * (c->sigma * yj - y[e]);
@@ -361,7 +414,7 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             KCtrl *q = &m->C[c];
             if (k % q->period) continue;
             if (q->law == LAW_PYTHON) { py_due = 1; continue; }
-            law_step(q, L, t);
+            law_step(q, L, t, sstep);
             if (ctrl_check(q, res)) FAIL(K_CTRL_NAN, c, 0);
         }
         if (py_due) {

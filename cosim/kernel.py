@@ -30,7 +30,8 @@ import numpy as np
 
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
-from .link import ConstantDelay, NoLoss
+from .kernel_links import ScheduledLinks, ring_hand_back, scheduled
+from .link import ConstantDelay
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -52,7 +53,14 @@ class KLink(ctypes.Structure):
                 ("dst", ctypes.c_int), ("n", ctypes.c_int), ("src_pos", P_int), ("dst_vr", P_uint),
                 ("delay", ctypes.c_longlong), ("ring", P_dbl), ("full", P_int),
                 ("slots", ctypes.c_longlong), ("held", P_dbl), ("has_held", ctypes.c_int),
-                ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong)]
+                ("mode", ctypes.c_int), ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong),
+                # mode 1, scheduled links (cosim.kernel_links)
+                ("store", P_dbl), ("cap", ctypes.c_longlong), ("msg", ctypes.c_longlong),
+                ("drop", ctypes.POINTER(ctypes.c_byte)), ("drop0", ctypes.c_longlong),
+                ("ev", ctypes.POINTER(ctypes.c_longlong)), ("n_ev", ctypes.c_longlong),
+                ("ev_at", ctypes.c_longlong), ("dropped", ctypes.c_longlong),
+                ("delay_sum", ctypes.c_longlong), ("delay_max", ctypes.c_longlong),
+                ("act", ctypes.POINTER(ctypes.c_byte)), ("act0", ctypes.c_longlong)]
 
 
 class KCtrl(ctypes.Structure):
@@ -88,20 +96,17 @@ LAW_PYTHON = 99
 
 class _HeldLink:
     """What a link of the compiled loop holds, seen like a network link by a batch: the
-    value (a view of the C buffer, overwritten in place), or None before the first arrival."""
-    __slots__ = ("view", "flags", "index")
-    windows = None
+    value (a view of the C buffer, overwritten in place), or None before the first arrival;
+    its switching schedule is the network link's."""
+    __slots__ = ("view", "flags", "index", "windows", "active")
 
-    def __init__(self, view, flags, index):
+    def __init__(self, view, flags, index, net_link):
         self.view, self.flags, self.index = view, flags, index
+        self.windows, self.active = net_link.windows, net_link.active
 
     @property
     def held(self):
         return self.view if self.flags[self.index] else None
-
-    @staticmethod
-    def active(tick: int) -> bool:
-        return True
 
 
 SHARED = (KPlant, KLink, KCtrl, KResult, KModel)     # in the order cosim_kernel_layout lists them
@@ -299,39 +304,21 @@ def _link_reason(plan, network) -> str | None:
             return f"link {l.name} joins two controllers"
         if l.size > MAX_VALUES:
             return f"link {l.name} carries more than {MAX_VALUES} values"
-        if l.loss is not None or l.windows is not None:
-            return f"link {l.name} has loss or a schedule"
         if l.send is not None:
             return f"link {l.name} has a send trigger"
         if network is None:
-            why = _delay_spec_reason(plan, l)
-            if why:
-                return why
             continue
         nl = network.links[l.index]      # what the network made of it (a graph's loss, buses)
         if nl.medium is not None or nl.node is not None:
             return f"link {l.name} runs over a shared medium or a node"
-        if not isinstance(nl.loss, NoLoss) or nl.windows is not None or nl.trigger is not None:
-            return f"link {l.name} has loss, a schedule or a send trigger"
-        ticks = _delay_ticks(nl)
-        if ticks is None:
-            return f"link {l.name} has a random or time-varying delay"
-        if ticks % plan.step:
-            return f"link {l.name} has a delay that is not a whole number of steps"
-        if l.dst.kind == "controller" and l.dst.names == ["y"] and ticks and \
+        if nl.trigger is not None:
+            return f"link {l.name} has a send trigger"
+        if l.dst.kind == "controller" and l.dst.names != ["nbr"] and nl.windows is not None:
+            return f"link {l.name} has a switching schedule into the single port {l.dst.names[0]}"
+        absent = scheduled(nl, plan.step) or _delay_ticks(nl)
+        if l.dst.kind == "controller" and l.dst.names == ["y"] and absent and \
                 nl.initial_history == "none":
             return f"link {l.name} leaves a controller's own output y absent"
-    return None
-
-
-def _delay_spec_reason(plan, l) -> str | None:
-    """The delay of a plan's link, before a network is built."""
-    from . import scenario as sc
-    d = l.delay.delay if isinstance(l.delay, sc.ConstantDelaySpec) else l.delay
-    if d is not None and not isinstance(d, (int, float)):
-        return f"link {l.name} has a random or time-varying delay"
-    if d is not None and plan.clock.exact(float(d), l.name) % plan.step:
-        return f"link {l.name} has a delay that is not a whole number of steps"
     return None
 
 
@@ -384,6 +371,7 @@ class CompiledLoop:
         # all its agents with one numpy assignment
         self.py_block = np.zeros(max(sum(n for n, p in zip(sizes, laws) if p is None), 1))
         self.py_at = {}               # controller → where its outputs start in the block
+        self._spring = []             # (controller, its arrays) of a spring-damper χ in C
         free = 0
         for j, c in enumerate(plan.controllers):
             rt = host_runtime(m.hosts[j])
@@ -421,6 +409,8 @@ class CompiledLoop:
                           seen=_ints(np.asarray(seen, dtype=int).tolist()),
                           order=_ints(list(order) + [0] * (len(nbr) - len(order))))
             self._keep.append(arrays)
+            if p["law"] == LAW_SPRING_CHI:
+                self._spring.append((j, arrays))
             self.C[j] = KCtrl(period=c.period, d=rt.in_ports["y"].size, y_link=m.slot_links[j][y_slot],
                               n_nbr=len(nbr), n_out=at, n_ports=len(ports), n_gain=len(gain[0]),
                               n_seen=len(order), **arrays, **p)
@@ -430,9 +420,12 @@ class CompiledLoop:
         self.links = plan.links
         self.L = (KLink * max(len(self.links), 1))()
         self._keep_held = [None] * len(self.links)
+        self._keep_ring = [None] * len(self.links)
+        self.sched = ScheduledLinks(m, self.L)
         for l in self.links:
             net = m.net.links[l.index]
-            dticks = _delay_ticks(net)
+            mode = int(scheduled(net, plan.step))
+            dticks = 0 if mode else _delay_ticks(net)
             slots = dticks // plan.step
             if l.src.kind == "plant":
                 src, src_kind = m.pidx[l.src.component], END_PLANT
@@ -450,16 +443,23 @@ class CompiledLoop:
             ring = (ctypes.c_double * (max(slots, 1) * l.size))()
             full = (ctypes.c_int * max(slots, 1))()
             # the tick-0 messages went into the Python network; move them into the ring
-            for _, sent, value in m.net.in_flight(l.index):
+            for _, sent, value in ([] if mode else m.net.in_flight(l.index)):
                 i = (sent // plan.step) % slots
                 ring[i * l.size:(i + 1) * l.size] = value.tolist()
                 full[i] = 1
             held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
             self._keep_held[l.index] = held
+            self._keep_ring[l.index] = (ring, full)
             arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full, held)
             self._keep.append(arrays)
-            self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, arrays[0], arrays[1], dticks,
-                                    ring, full, slots, held, int(net.held is not None), 0, 0)
+            self.L[l.index] = KLink(src_kind=src_kind, src=src, dst_kind=dst_kind, dst=dst, n=l.size,
+                                    src_pos=arrays[0], dst_vr=arrays[1], delay=dticks, ring=ring,
+                                    full=full, slots=slots, held=held, has_held=int(net.held is not None))
+            if mode:
+                every = plan.step if src_kind == END_PLANT else plan.controllers[src].period
+                self.sched.bind(l.index, src_kind == END_PLANT, every)
+            if net.windows is not None and dst_kind == END_CONTROLLER:
+                self.sched.bind_switching(l.index)
 
     def _bind_python(self) -> None:
         """The controllers stepped in Python read what the C links hold: a numpy view of each
@@ -473,12 +473,15 @@ class CompiledLoop:
                  for li, l in enumerate(self.links)]
         stride = ctypes.sizeof(KLink) // 4
         flags = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
-        self._held = [_HeldLink(views[li], flags, li) for li in range(len(self.links))]
+        self._held = [_HeldLink(views[li], flags, li, m.net.links[li]) for li in range(len(self.links))]
         from .host import BatchMemberHost
         single = [j for j in self.in_python if not isinstance(m.hosts[j], BatchMemberHost)]
         self._due = [(j, m.plan.controllers[j].period) for j in single]
         self._slots = {j: [self._held[li] for li in m.slot_links[j]] for j in single}
+        # a switching slot's activity is asked per tick; the others are always active
         self._active = {j: [True] * len(m.slot_links[j]) for j in single}
+        self._switching = {j for j in single if any(m.net.links[li].windows is not None
+                                                    for li in m.slot_links[j])}
         groups = {id(m.hosts[j].group): m.hosts[j].group for j in self.in_python if j not in single}
         self._groups = []
         for g in groups.values():       # a batch reads its members' slots from the C links
@@ -510,7 +513,9 @@ class CompiledLoop:
                 if host.reads_links:
                     host.submit(tick, t, None)
                 else:
-                    host.submit(tick, t, Delivery([s.held for s in self._slots[j]], self._active[j]))
+                    slots = self._slots[j]
+                    active = [s.active(tick) for s in slots] if j in self._switching else self._active[j]
+                    host.submit(tick, t, Delivery([s.held for s in slots], active))
             for j in due:
                 out = m.hosts[j].collect()
                 ports, buf = self.ctrl_out[j]
@@ -546,12 +551,19 @@ class CompiledLoop:
         # bounded chunks: Ctrl-C, SIGTERM and the progress bar are served between them
         chunk = max(1, min((rows_cap * m.record_every) // plan.step, 100_000))
         done = 0
+        handover = False        # a scheduled link's delay fails: the Python loop runs that tick
         try:
             while done < nsteps:
                 if m.stop_requested:
                     break
                 n = min(chunk, nsteps - done)
-                rows = self.lib.cosim_kernel_run(ctypes.byref(model), tick, n, ctypes.byref(res))
+                if self.sched:
+                    fail = self.sched.plan(tick, n)
+                    if fail is not None and fail <= tick + n * plan.step:
+                        n, handover = (fail - tick) // plan.step - 1, True
+                res.code, res.tick = 0, tick
+                rows = self.lib.cosim_kernel_run(ctypes.byref(model), tick, n, ctypes.byref(res)) if n else 0
+                self.sched.end_chunk()
                 if rows:
                     m.rec.append_block(buf[:rows])
                 if res.code:
@@ -562,9 +574,32 @@ class CompiledLoop:
                 done += n
                 if progress is not None:
                     progress(tick)
+                if handover:
+                    break
         finally:
             self._hand_back(res.tick if res.code else tick)
+        if handover and not res.code and not m.stop_requested:
+            return self._python_from(tick, plant_steps)
         return tick, plant_steps
+
+    def _python_from(self, tick: int, plant_steps: int) -> tuple[int, int]:
+        """Go on in the master's Python loop from tick (the network and the plants are
+        handed back): the spring states of C laws into their plug-ins, batches read the
+        network's links again."""
+        from .kernel_laws import edge_key
+        m = self.m
+        for j, arrays in self._spring:
+            rt = host_runtime(m.hosts[j])
+            nbr = [s for s in rt.slots if s.port == "nbr"]
+            keys = [edge_key(s.source, s.meta) for s in nbr]
+            z, c = arrays["z"], self.C[j]
+            rt.controller.z = {keys[k]: np.array([z[k]]) for k in list(arrays["order"])[:c.n_seen]}
+        for g, _, _ in getattr(self, "_groups", ()):
+            g.bind(m.net.links, [m.slot_links[m.cidx[name]] for name in g.names])
+        m.tick = tick
+        before = m.result.plant_steps
+        m.advance(m.plan.stop)
+        return m.tick, plant_steps + m.result.plant_steps - before
 
     def _hand_back(self, tick: int) -> None:
         """Outputs, controller values and link statistics back to the master and network."""
@@ -574,10 +609,19 @@ class CompiledLoop:
         self._plant_times(tick)
         for j, (ports, out) in enumerate(self.ctrl_out):
             m.ctrl_values[j] = {name: out[o:o + n].copy() for name, (o, n) in ports.items()}
+        self.sched.hand_back()
         for l in self.links:
             k = self.L[l.index]
+            net = m.net.links[l.index]
+            held = self._keep_held[l.index]
+            net.held = np.frombuffer(held, dtype=np.float64)[:l.size].copy() if k.has_held else None
+            if k.mode:
+                continue
             m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
             k.sent = k.delivered = 0
+            ring, full = self._keep_ring[l.index]
+            ring_hand_back(m.net, l.index, k, np.frombuffer(ring, dtype=np.float64),
+                           np.frombuffer(full, dtype=np.int32), tick, m.plan.step)
 
     def _plant_times(self, tick: int) -> None:
         """The plants' own clocks as their do_step leaves them: t_k + h of the last step."""

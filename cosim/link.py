@@ -16,15 +16,54 @@ import math
 
 import numpy as np
 
+from . import limits as L
 from .errors import BadInput, RunFailure
-from .ticks import Clock
+from .ticks import _REL, NEVER, Clock
 
 
-class DelayModel:
+class _Drawn:
+    """A model whose draws advance state (its generator, a held flag): `save` and `restore`
+    put it back where it was, so a stretch drawn ahead can be drawn again to a point."""
+    _state: tuple[str, ...] = ()
+
+    def save(self):
+        rng = getattr(self, "rng", None)
+        return (None if rng is None else rng.bit_generator.state,
+                {k: getattr(self, k) for k in self._state})
+
+    def restore(self, saved) -> None:
+        rng_state, attrs = saved
+        if rng_state is not None:
+            self.rng.bit_generator.state = rng_state
+        for k, v in attrs.items():
+            setattr(self, k, v)
+
+
+def ceil_ticks(clock: Clock, seconds: np.ndarray) -> np.ndarray:
+    """`Clock.ceil` of every value, with the same floating-point steps (int64 ticks)."""
+    s = np.asarray(seconds, dtype=float)
+    with np.errstate(invalid="ignore"):
+        ratio = s / clock.tick
+        up = np.ceil(np.where(ratio <= L.MAX_TICKS, ratio, 0.0) - _REL).astype(np.int64)
+        return np.where(s > 0, np.where(ratio <= L.MAX_TICKS, up, NEVER), 0)
+
+
+class DelayModel(_Drawn):
     fifo = True   # delivery ticks never decrease along the link
 
     def delivery(self, send_tick: int) -> int:
         raise NotImplementedError
+
+    def deliveries(self, send_ticks: np.ndarray) -> tuple[np.ndarray, RunFailure | None]:
+        """`delivery` of messages sent at these ticks, in send order, as one array; it ends
+        before the first message whose delay fails, returned with that failure."""
+        out = np.empty(len(send_ticks), dtype=np.int64)
+        for i, k in enumerate(send_ticks.tolist()):
+            try:
+                out[i] = self.delivery(k)
+            except RunFailure as exc:
+                return out[:i], exc
+        return out, None
 
     def describe(self) -> dict:
         return {}
@@ -36,6 +75,9 @@ class ConstantDelay(DelayModel):
 
     def delivery(self, send_tick: int) -> int:
         return send_tick + self.ticks
+
+    def deliveries(self, send_ticks: np.ndarray) -> tuple[np.ndarray, RunFailure | None]:
+        return np.asarray(send_ticks, dtype=np.int64) + self.ticks, None
 
     def describe(self) -> dict:
         return {"model": "constant", "ticks": self.ticks}
@@ -71,6 +113,8 @@ class FunctionOfTimeDelay(DelayModel):
 
 
 class JitterDelay(DelayModel):
+    _state = ("last",)
+
     def __init__(self, clock: Clock, mean: float, std: float, lo: float, hi: float | None,
                  order: str, rng: np.random.Generator):
         self.clock, self.mean, self.std, self.lo, self.hi = clock, mean, std, lo, hi
@@ -88,6 +132,22 @@ class JitterDelay(DelayModel):
             k = max(k, self.last)
             self.last = k
         return k
+
+    def deliveries(self, send_ticks: np.ndarray) -> tuple[np.ndarray, RunFailure | None]:
+        """The draws of `delivery` for n messages at once: Generator.standard_normal(n) is the
+        stream of n scalar calls, and each step below is the scalar one elementwise."""
+        n = len(send_ticks)
+        if n == 0:
+            return np.zeros(0, dtype=np.int64), None
+        d = self.mean + self.std * self.rng.standard_normal(n)
+        d = np.maximum(d, self.lo)
+        if self.hi is not None:
+            d = np.minimum(d, self.hi)
+        k = np.asarray(send_ticks, dtype=np.int64) + ceil_ticks(self.clock, d)
+        if self.fifo:
+            k = np.maximum.accumulate(np.maximum(k, self.last))
+            self.last = int(k[-1])
+        return k, None
 
     def describe(self) -> dict:
         return {"model": "jitter", "mean": self.mean, "std": self.std,
@@ -118,14 +178,21 @@ def is_zero_delay(spec) -> bool:
     return getattr(spec, "model", None) == "constant" and getattr(spec, "delay", None) == 0
 
 
-class LossModel:
+class LossModel(_Drawn):
     def dropped(self) -> bool:
         raise NotImplementedError
+
+    def drops(self, n: int) -> np.ndarray:
+        """`dropped` of the next n messages, in order, as one boolean array."""
+        return np.array([self.dropped() for _ in range(n)], dtype=bool)
 
 
 class NoLoss(LossModel):
     def dropped(self) -> bool:
         return False
+
+    def drops(self, n: int) -> np.ndarray:
+        return np.zeros(n, dtype=bool)
 
 
 class BernoulliLoss(LossModel):
@@ -135,9 +202,13 @@ class BernoulliLoss(LossModel):
     def dropped(self) -> bool:
         return bool(self.rng.random() < self.p)
 
+    def drops(self, n: int) -> np.ndarray:
+        return self.rng.random(n) < self.p         # the stream of n scalar random() calls
+
 
 class GilbertElliottLoss(LossModel):
     """Markov chain good/bad, one transition per message, then loss with the state's rate."""
+    _state = ("bad",)
 
     def __init__(self, p_gb: float, p_bg: float, loss_good: float, loss_bad: float,
                  rng: np.random.Generator):
@@ -148,6 +219,18 @@ class GilbertElliottLoss(LossModel):
         u = self.rng.random()
         self.bad = (u >= self.p_bg) if self.bad else (u < self.p_gb)
         return bool(self.rng.random() < (self.lb if self.bad else self.lg))
+
+    def drops(self, n: int) -> np.ndarray:
+        """Two uniforms per message (transition, then loss), drawn as one array of 2n; the
+        chain itself is sequential."""
+        u = self.rng.random(2 * n).tolist()
+        out = np.zeros(n, dtype=bool)
+        bad, p_gb, p_bg, lg, lb = self.bad, self.p_gb, self.p_bg, self.lg, self.lb
+        for i in range(n):
+            bad = (u[2 * i] >= p_bg) if bad else (u[2 * i] < p_gb)
+            out[i] = u[2 * i + 1] < (lb if bad else lg)
+        self.bad = bad
+        return out
 
 
 def table_function(t_points, d_points):
