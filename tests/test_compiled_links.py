@@ -271,3 +271,37 @@ def test_function_deliveries_stop_at_the_failure():
     d = FunctionOfTimeDelay(clock, lambda t: 0.002 - t, "f")
     dues, err = d.deliveries(np.arange(0, 5))
     assert dues.tolist() == [2, 2, 2] and err is not None and "is -0.001" in str(err)
+
+
+def _networks(monkeypatch) -> list:
+    """The network of every run from here on, as the master left it."""
+    from cosim.master import Master
+    seen, run = [], Master.run
+
+    def keep(self):
+        seen.append(self.net)
+        return run(self)
+    monkeypatch.setattr(Master, "run", keep)
+    return seen
+
+
+@pytest.mark.parametrize("at", ["0.031", "0.0245"])
+def test_a_plugin_failing_mid_chunk_leaves_the_network_as_the_python_loop(tmp_path, monkeypatch, at):
+    """Statistics, random streams and messages in flight when the loop stops inside a
+    chunk (here at a controller's tick; a stop request ends it at the same place)."""
+    nets = _networks(monkeypatch)
+    PARAMS["faulty"] = f'{{ K = 1.0, at = {at}, mode = "raise" }}'
+    try:
+        py, cc = both_engines(tmp_path, graph(CHUNKED, LOSSES["gilbert_elliott"]), stop=0.08, flush=7,
+                              law="plugins_for_tests:FaultySync", params=PARAMS["faulty"],
+                              topology="complete", history="none", delay=DELAYS["jitter_preserve"])
+    finally:
+        del PARAMS["faulty"]
+    assert_same(py, cc, status="failed")
+    a, b = nets
+    for la, lb in zip(a.links, b.links):
+        assert la.loss.save() == lb.loss.save() and la.delay.save() == lb.delay.save(), la.name
+        assert [(d, s, v.tolist()) for d, s, v in a.in_flight(la.index)] == \
+            [(d, s, v.tolist()) for d, s, v in b.in_flight(lb.index)], la.name
+        assert (la.held is None) == (lb.held is None) and \
+            (la.held is None or la.held.tolist() == lb.held.tolist()), la.name

@@ -275,14 +275,14 @@ def test_a_plant_that_overflows_fails_the_same_way(tmp_path):
     assert "fmi2DoStep returned error at t = 0 s" in cc.run["error"]["message"]
 
 
-@pytest.mark.parametrize("change,reason", [
-    ('delay = { model = "jitter", mean = 0.01, std = 0.002 }', "random or time-varying delay"),
-    ('loss = { model = "bernoulli", p = 0.1 }', "loss"),
+@pytest.mark.parametrize("change,more,reason", [
+    ('delay = 0.0\nsend = { on = "change", absolute = 0.01 }', "", "send trigger"),
+    ('delay = { model = "can", bus = "can0" }', '\n[network.buses.can0]\nkind = "can"\n', "shared medium"),
 ])
-def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, reason):
+def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, more, reason):
     text = OSC.format(engine="auto", stop=0.01, law="nonlinear_sync", params='{ chi = "linear" }',
                       topology="ring", history="hold_initial", delay=0.0)
-    text = text.replace("delay = 0.0", change)
+    text = text.replace("delay = 0.0", change) + more
     res = run_scenario(write(tmp_path, text), tmp_path / "out", plots=False)
     assert res.status == "complete", res.run["error"]
     assert res.run["engine"] == "python" and reason in res.run["engine_reason"], res.run["engine_reason"]
