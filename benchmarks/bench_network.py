@@ -23,7 +23,15 @@ wall time of `CompiledLoop.run`) with the rest as "set-up"; max |Δθ| compares 
 compiled loop the split between FMU calls, links and the law from runs that leave parts
 out). `--memory` measures the peak RSS of a 10⁶-step run of 100 agents against 10⁵ steps.
 
+`--lossy`: the same ring with a random delay and loss on every edge (jitter: mean 0.1 s,
+std 0.01 s, order preserve; Bernoulli loss p = 0.1), compiled loop against Python loop
+against numpy. The numpy loop draws each edge's schedule with the edge's own generators
+(the streams cosim's links draw from, so its final phases agree with cosim's) as arrays
+before its loop — which message each edge holds at each step — and then moves the
+phases by it, as the compiled loop does; its time includes drawing the schedule.
+
     python benchmarks/bench_network.py [--sizes 10,100,1000] [--repeat 3] [--profile] [--memory]
+    python benchmarks/bench_network.py --lossy [--sizes 10,100,1000]
 """
 
 from __future__ import annotations
@@ -41,6 +49,10 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 K, DELAY, STEP = 1.0, 0.1, 0.001
+JITTER = {"mean": 0.1, "std": 0.01}          # --lossy: the delay of every edge, order preserve
+LOSS_P, SEED = 0.1, 5
+LOSSY = (f'{{ model = "jitter", mean = {JITTER["mean"]!r}, std = {JITTER["std"]!r}, order = "preserve" }}'
+         f'\n    loss = {{ model = "bernoulli", p = {LOSS_P!r} }}')
 
 
 def omegas(n: int) -> np.ndarray:
@@ -52,7 +64,7 @@ def thetas(n: int) -> np.ndarray:
 
 
 def ring_scenario(n: int, stop: float, engine: str, record_every: int, controllers: bool = True,
-                  delay: float = DELAY, batch: bool = False, plugin: str = "kuramoto") -> str:
+                  delay: float | str = DELAY, batch: bool = False, plugin: str = "kuramoto") -> str:
     """The ring; without controllers each plant's θ feeds its neighbour's u (profile parts)."""
     fl = lambda a: "[" + ", ".join(repr(float(x)) for x in a) + "]"
     text = f"""
@@ -61,6 +73,7 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
     step = {STEP!r}
     engine = "{engine}"
     record_every = {record_every}
+    seed = {SEED}
 
     [agents]
     n = {n}
@@ -79,7 +92,7 @@ def ring_scenario(n: int, stop: float, engine: str, record_every: int, controlle
 
     [agents.graph]
     topology = "ring"
-    delay = {delay!r}
+    delay = {delay if isinstance(delay, str) else repr(delay)}
     """
     if not controllers:
         parts = [f"""
@@ -163,6 +176,99 @@ def run_numpy(n: int, steps: int) -> tuple[float, np.ndarray]:
     return time.perf_counter() - t0, th
 
 
+def lossy_edges(n: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Per edge of the --lossy ring: its source agent, where it sits among the receiver's
+    neighbour slots, and its link index as cosim resolves the scenario (which seeds its
+    generators)."""
+    from cosim.resolve import resolve
+    from cosim.scenario import load_scenario
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "ring.toml"
+        path.write_text(ring_scenario(n, 0.01, "python", 100, delay=LOSSY))
+        plan = resolve(load_scenario(path, [])[0], path)
+    src, slots, index = [], np.zeros((n, 2), dtype=int), []
+    for e, l in enumerate(l for l in plan.links if l.dst.names == ["nbr"]):
+        src.append(int(l.src.component[1:]) - 1)
+        c = next(c for c in plan.controllers if c.name == l.dst.component)
+        nbr = [k for k, s in enumerate(c.slots) if s.port == "nbr"]
+        slots[int(c.name[1:]) - 1, nbr.index(l.dst.slot)] = e
+        index.append(l.index)
+    return np.array(src), slots, index
+
+
+def lossy_schedule(index: list[int], steps: int) -> np.ndarray:
+    """Per step and edge, the send step of the message the edge holds from then on (-1: no
+    arrival), drawn from the edge's own generators as cosim's links draw: the loss of every
+    message, then the delay of each kept one."""
+    from cosim.net_build import link_rng
+    arrive = np.full((steps + 1, len(index)), -1, dtype=np.int64)
+    sent = np.arange(steps + 1)
+    for e, li in enumerate(index):
+        kept = sent[~(link_rng(SEED, 100000 + li).random(steps + 1) < LOSS_P)]
+        d = JITTER["mean"] + JITTER["std"] * link_rng(SEED, li).standard_normal(len(kept))
+        ticks = np.where(d > 0, np.ceil(np.maximum(d, 0.0) / STEP - 1e-9), 0).astype(np.int64)
+        due = np.maximum.accumulate(kept + ticks)            # order preserve
+        ok = due <= steps
+        np.maximum.at(arrive[:, e], due[ok], kept[ok])       # FIFO: the last one sent is held
+    return arrive
+
+
+def run_numpy_lossy(n: int, steps: int) -> tuple[float, np.ndarray]:
+    """The --lossy ring by hand: (wall time including drawing the schedule, final phases)."""
+    w, th = omegas(n), thetas(n).copy()
+    g = K / n
+    src, slots, index = lossy_edges(n)
+    t0 = time.perf_counter()
+    arrive = lossy_schedule(index, steps)
+    hist = np.empty((steps + 1, n))            # the phases sent at every step
+    held = th[src].copy()                      # hold_initial
+    for k in range(steps + 1):
+        hist[k] = th
+        a = arrive[k]
+        got = a >= 0
+        held[got] = hist[a[got], src[got]]
+        u = g * (np.sin(held[slots[:, 0]] - th) + np.sin(held[slots[:, 1]] - th))
+        if k == steps:
+            break
+        f = w + u
+        th = th + STEP / 6.0 * (f + 2.0 * f + 2.0 * f + f)
+    return time.perf_counter() - t0, th
+
+
+def lossy(sizes: list[int], stop: float, python_stop: float, repeat: int) -> list[dict]:
+    steps, psteps = round(stop / STEP), round(python_stop / STEP)
+    print(f"Kuramoto ring, jitter delay (mean {JITTER['mean']} s, std {JITTER['std']} s, preserve) and "
+          f"Bernoulli loss p = {LOSS_P} on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
+          f"(best of {repeat}); compiled and numpy {stop} s, Python loop {python_stop} s")
+    print(f"{'N':>5} {'compiled':>9} {'per step':>9} {'python':>8} {'numpy':>7} {'compiled/numpy':>15} "
+          f"{'per step/numpy':>15} {'python/numpy':>13} {'python/compiled':>16} {'max |Δθ|':>9}")
+    rows = []
+    for n in sizes:
+        best = dict.fromkeys(("compiled", "stepping", "python", "numpy"), np.inf)
+        for _ in range(repeat):
+            wall, run = run_cosim(ring_scenario(n, stop, "compiled", 100, delay=LOSSY))
+            assert run["engine"] == "compiled", run["engine_reason"]
+            best["compiled"] = min(best["compiled"], wall)
+            best["stepping"] = min(best["stepping"], run["stepping_s"])
+            best["python"] = min(best["python"], run_cosim(ring_scenario(n, python_stop, "python", 100,
+                                                                         delay=LOSSY))[0])
+            wall, th = run_numpy_lossy(n, steps)
+            best["numpy"] = min(best["numpy"], wall)
+        row = {"n": n, "compiled": per_agent_step_us(best["compiled"], n, steps),
+               "compiled_per_step": per_agent_step_us(best["stepping"], n, steps),
+               "python": per_agent_step_us(best["python"], n, psteps),
+               "numpy": per_agent_step_us(best["numpy"], n, steps),
+               "max_dtheta": float(np.max(np.abs(run["final"] - th)))}
+        for k in ("compiled", "compiled_per_step", "python"):
+            row[f"{k}_over_numpy"] = row[k] / row["numpy"]
+        rows.append(row)
+        print(f"{n:>5} {row['compiled']:>9.3f} {row['compiled_per_step']:>9.3f} {row['python']:>8.2f} "
+              f"{row['numpy']:>7.3f} {row['compiled_over_numpy']:>14.2f}× {row['compiled_per_step_over_numpy']:>14.2f}× "
+              f"{row['python_over_numpy']:>12.0f}× {row['python'] / row['compiled']:>15.0f}× "
+              f"{row['max_dtheta']:>9.1e}")
+    return rows
+
+
 def per_agent_step_us(wall: float, n: int, steps: int) -> float:
     return wall / (n * steps) * 1e6
 
@@ -238,9 +344,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--memory", action="store_true")
+    ap.add_argument("--lossy", action="store_true", help="the ring with jitter and loss on every edge")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     _timed_stepping()
+    if args.lossy:
+        rows = lossy([int(x) for x in args.sizes.split(",")], args.stop, args.python_stop, args.repeat)
+        if args.json:
+            Path(args.json).write_text(json.dumps({"lossy_ring": rows}, indent=2))
+        return
     steps, psteps = round(args.stop / STEP), round(args.python_stop / STEP)
     print(f"Kuramoto ring, delay {DELAY} s on every edge, step {STEP * 1e3:g} ms; µs per agent-step "
           f"(best of {args.repeat}); compiled and numpy {args.stop} s, Python loop {args.python_stop} s")

@@ -549,7 +549,7 @@ class CompiledLoop:
         tick = tick0
         plant_steps = 0
         # bounded chunks: Ctrl-C, SIGTERM and the progress bar are served between them
-        chunk = max(1, min((rows_cap * m.record_every) // plan.step, 100_000))
+        chunk = max(1, min((rows_cap * m.record_every) // plan.step, 100_000, self.sched.chunk_steps()))
         done = 0
         handover = False        # a scheduled link's delay fails: the Python loop runs that tick
         try:

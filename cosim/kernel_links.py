@@ -112,12 +112,17 @@ class _Scheduled:
         phase = np.ones(len(here), dtype=np.int64) if self.from_plant else \
             (sent[here] == a * step).astype(np.int64)
         keys = 2 * a + phase
-        order = np.lexsort((m, d, keys))                 # the order the network pops them in
-        key, m, delay = keys[order], m[order], (a * step - sent[here])[order]
-        ukey, first_at, count = np.unique(key, return_index=True, return_counts=True)
-        ev = np.zeros((len(ukey), 5), dtype=np.int64)
-        if len(ukey):
-            ev[:, 0], ev[:, 1], ev[:, 2] = ukey, m[first_at + count - 1], count
+        delay = a * step - sent[here]
+        if not link.delay.fifo:        # a FIFO link's arrivals are in send order already
+            order = np.lexsort((m, d, keys))             # the order the network pops them in
+            key, m, delay = keys[order], m[order], delay[order]
+        else:
+            key = keys
+        first_at = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, np.int64)
+        last_at = np.r_[first_at[1:], len(key)] - 1
+        ev = np.zeros((len(first_at), 5), dtype=np.int64)
+        if len(first_at):
+            ev[:, 0], ev[:, 1], ev[:, 2] = key[first_at], m[last_at], last_at - first_at + 1
             ev[:, 3] = np.add.reduceat(delay, first_at)
             ev[:, 4] = np.maximum.reduceat(delay, first_at)
         self._fit(msg, arrival, sends, s_end, stop_step)
@@ -136,7 +141,9 @@ class _Scheduled:
         if not valid.any():
             return
         upto = np.minimum(arrival[valid], s_end) * self.step
-        sent_by = self.msg + np.searchsorted(sends, upto, side="right")
+        # sends are evenly spaced: how many of them are at or before each arrival
+        gap = self.step if self.from_plant else self.every
+        sent_by = self.msg + (np.clip((upto - sends[0]) // gap + 1, 0, len(sends)) if len(sends) else 0)
         need = int((sent_by - msg[valid]).max())
         if need <= self.cap:
             return
@@ -185,9 +192,9 @@ class _Scheduled:
         link.fifo_queue.clear()
         link.heap.clear()
         self.net._pending.discard(self.index)
-        for i, sent, due in zip(self.p_msg.tolist(), self.p_sent.tolist(), self.p_due.tolist()):
-            kept = -(-due // self.step) <= stop_step
-            value = self.store[i % self.cap].copy() if kept else np.full(self.size, np.nan)
+        values = self.store[self.p_msg % self.cap]      # a copy: the network keeps rows of it
+        values[-(-self.p_due // self.step) > stop_step] = np.nan
+        for sent, due, value in zip(self.p_sent.tolist(), self.p_due.tolist(), values):
             self.net._enqueue(link, sent, due, value)
 
 
@@ -210,6 +217,11 @@ class ScheduledLinks:
 
     def __bool__(self) -> bool:
         return bool(self.links or self.switching)
+
+    def chunk_steps(self, budget: int = 1 << 21) -> int:
+        """Steps per chunk that keep the drawn arrays of all links to about `budget`
+        messages (some tens of bytes each)."""
+        return max(1, budget // max(1, len(self.links) + len(self.switching)))
 
     def plan(self, tick0: int, n: int) -> int | None:
         """Draw a chunk of n steps after tick0 for every scheduled link; the first tick
