@@ -14,6 +14,7 @@ from cosim import kernel
 from cosim.link import (BernoulliLoss, FunctionOfTimeDelay, GilbertElliottLoss, JitterDelay,
                         ceil_ticks)
 from cosim.ticks import NEVER, Clock
+from test_compiled_network import EXPLICIT as EXPLICIT_BASE
 from test_compiled_network import OSC, assert_same, both_engines
 
 # several chunks per run: the compiled loop runs flush_rows steps per chunk
@@ -99,62 +100,26 @@ def test_off_by_one_in_the_due_step_changes_the_bytes(tmp_path, monkeypatch):
     assert (py.out_dir / "results.parquet").read_bytes() != (cc.out_dir / "results.parquet").read_bytes()
 
 
-# explicit connections: a controller period of 3 steps, a lossy jittered link out of a
-# controller into a plant (arrivals right after the send), delays of fractions of a step
-EXPLICIT = """
-[simulation]
-stop_time = 0.1
-step = 0.001
-tick = 0.0005
-flush_rows = 9
-seed = 3
-engine = "{engine}"
-
-[[plant]]
-name = "a"
-fmu = "phase_oscillator"
-parameters = {{ omega = 1.0 }}
-start = {{ theta = 0.5 }}
-[[plant]]
-name = "b"
-fmu = "phase_oscillator"
-parameters = {{ omega = -0.5 }}
-
-[[controller]]
-name = "ka"
-plugin = "output_sync"
-period = 0.003
-parameters = {{ K = 2.0 }}
-
-[[connection]]
-from = "a.theta"
-to = "ka.y"
-[[connection]]
-from = "b.theta"
-to = "ka.nbr"
-delay = 0.0025
-loss = {{ model = "bernoulli", p = 0.2 }}
-initial_history = "zero"
-[[connection]]
-from = "ka.u"
-to = "a.u"
-delay = {{ model = "jitter", mean = 0.002, std = 0.002, order = "reorder" }}
-loss = {{ model = "bernoulli", p = 0.25 }}
-initial_history = "none"
-[[connection]]
-from = "ka.u"
-to = "b.u"
-delay = {{ model = "function", expr = "0.0005 * (t > 0.05)" }}
-"""
+# explicit connections (test_compiled_network's, other link models): a controller period
+# of 3 steps, a lossy jittered link out of a controller into a plant (arrivals right
+# after the send), delays of fractions of a step
+EXPLICIT = EXPLICIT_BASE.replace("step = 0.001\n", "step = 0.001\ntick = 0.0005\nflush_rows = 9\nseed = 3\n")
+for old, new in [("delay = 0.004\n", 'delay = 0.0025\nloss = {{ model = "bernoulli", p = 0.2 }}\n'),
+                 ("delay = 0.007\n", 'delay = {{ model = "jitter", mean = 0.002, std = 0.002, order = "reorder" }}\n'
+                                     'loss = {{ model = "bernoulli", p = 0.25 }}\n'),
+                 ("delay = 0.01\n", 'delay = {{ model = "table", t = [0.0, 0.1], delay = [0.004, 0.0005] }}\n'),
+                 ("delay = 0.001\n", 'delay = {{ model = "function", expr = "0.0005 * (t > 0.05)" }}\n')]:
+    assert EXPLICIT.count(old) == 1, old
+    EXPLICIT = EXPLICIT.replace(old, new)
 
 
 def test_controller_links_with_periods_and_fractional_delays(tmp_path):
     py, cc = both_engines(tmp_path, EXPLICIT)
     assert_same(py, cc)
     links = cc.run["links"]
-    assert links["ka.u->a.u"]["sent"] == 34                      # ticks 0, 3, …, 99 steps
+    assert links["ka.u->a.u"]["sent"] == 67                      # ticks 0, 3, …, 198 steps
     assert links["ka.u->a.u"]["dropped"] > 0 and links["b.theta->ka.nbr"]["dropped"] > 0
-    assert links["ka.u->b.u"]["max_delivery_delay_s"] == pytest.approx(0.001)
+    assert links["kb.u->b.u"]["max_delivery_delay_s"] == pytest.approx(0.001)     # a step
 
 
 # a delay that fails at t = 0.041 s: a function of t that turns NaN, or negative
