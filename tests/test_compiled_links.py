@@ -270,3 +270,22 @@ def test_a_plugin_failing_mid_chunk_leaves_the_network_as_the_python_loop(tmp_pa
             [(d, s, v.tolist()) for d, s, v in b.in_flight(lb.index)], la.name
         assert (la.held is None) == (lb.held is None) and \
             (la.held is None or la.held.tolist() == lb.held.tolist()), la.name
+
+
+def test_a_failing_delay_out_of_a_controller_fails_the_same_way(tmp_path):
+    """The send that fails comes after the controllers stepped at that tick: the first
+    delivery of the tick and the controllers' steps are in the statistics."""
+    text = EXPLICIT.replace('expr = "0.0005 * (t > 0.05)"', 'expr = "0.0005 - 0.01 * (t > 0.05)"')
+    assert text != EXPLICIT
+    py, cc = both_engines(tmp_path, text)
+    assert_same(py, cc, status="failed")
+    assert "delay at t = 0.051 s is -0.0095" in cc.run["error"]["message"]
+    assert pq.read_table(cc.out_dir / "results.parquet").num_rows == 51
+
+
+def test_switching_spring_damper_chi_in_c(tmp_path):
+    params = '{ chi = "spring_damper", K = 2.0, B = 0.3, z0 = 0.1 }'
+    py, cc = both_engines(tmp_path, graph(SWITCHING, LOSSES["bernoulli"]), stop=0.08, flush=7,
+                          law="nonlinear_sync", params=params, topology="complete", history="none",
+                          delay=DELAYS["jitter_preserve"])
+    assert_same(py, cc)
