@@ -46,8 +46,15 @@ typedef struct {
     long long slots;       /* delay / step (0: no delay) */
     double *held;          /* n: what the receiver holds (hold-last) */
     int has_held;          /* 0 before the first arrival under initial history "none" */
+    int mode;              /* LINK_RING, or LINK_NET: the Python network carries it (py_net) */
     long long sent, delivered;   /* messages in this stretch (the network's statistics) */
 } KLink;
+
+/* LINK_NET: a link on a shared medium or a node, with a send trigger, loss or a random or
+ * time-varying delay. Python's network carries its messages from inside the loop: py_net
+ * is called twice per tick, where master.py sends and delivers, and writes what the
+ * receiver holds into held / has_held (and a plant's inputs itself). */
+enum { LINK_RING = 0, LINK_NET = 2 };
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
        LAW_SPRING_CHI = 5,       /* nonlinear_sync with the dynamic spring-damper χ */
@@ -88,6 +95,12 @@ enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_
 /* Steps every LAW_PYTHON controller due at the tick (their outputs into KCtrl.out);
  * nonzero: it failed, and Python holds the error. */
 typedef int (*py_step_f)(long long tick);
+/* phase 0: after the plants were sampled (their messages, then the first delivery);
+ * phase 1: after the controllers (their messages, the second delivery, plant inputs).
+ * Each runs before the ring links' work of its phase, so that a failure in it finds them
+ * as the Python master would have left them but for the messages it sent before (which
+ * kernel.py counts). */
+typedef int (*py_net_f)(long long tick, int phase);
 
 typedef struct {
     int code;
@@ -111,6 +124,7 @@ typedef struct {
     double *rec;           /* rec_cap rows of 1 + ncol */
     long long rec_cap;
     void *py_step;         /* py_step_f, or NULL without LAW_PYTHON controllers */
+    void *py_net;          /* py_net_f, or NULL without LINK_NET links (and media, nodes) */
 } KModel;
 
 /* sizeof and offsetof of every structure shared with ctypes, for kernel.py to compare */
@@ -121,7 +135,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KPlant, set), F(KPlant, n_out), F(KPlant, out_vr), F(KPlant, out), F(KPlant, period),
         sizeof(KLink), F(KLink, src_kind), F(KLink, src), F(KLink, dst_kind), F(KLink, dst),
         F(KLink, n), F(KLink, src_pos), F(KLink, dst_vr), F(KLink, delay), F(KLink, ring),
-        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, sent),
+        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, mode), F(KLink, sent),
         F(KLink, delivered),
         sizeof(KCtrl), F(KCtrl, law), F(KCtrl, period), F(KCtrl, d), F(KCtrl, y_link),
         F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
@@ -135,7 +149,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
         F(KModel, nc), F(KModel, step), F(KModel, t0), F(KModel, tick_s), F(KModel, record_every),
         F(KModel, ncol), F(KModel, col_kind), F(KModel, col_src), F(KModel, col_pos),
-        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step),
+        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step), F(KModel, py_net),
     };
     int n = (int)(sizeof v / sizeof v[0]);
     for (int i = 0; i < n && i < cap; i++) out[i] = v[i];
@@ -348,8 +362,13 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
                 if (!isfinite(p->out[j])) { res->index = j; FAIL(K_NAN, i, 0); }
         }
         /* the network delivers what is due at k, plant outputs are sent */
+        if (m->py_net) {     /* first: a failure there leaves these ring links untouched */
+            int st = ((py_net_f)m->py_net)(k, 0);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
+            if (q->mode == LINK_NET) continue;
             int st = link_deliver(m, q, sstep);
             if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
@@ -368,9 +387,13 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             int st = ((py_step_f)m->py_step)(k);
             if (st) FAIL(K_PYTHON, 0, st);
         }
+        if (m->py_net) {
+            int st = ((py_net_f)m->py_net)(k, 1);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
-            if (q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
+            if (q->mode == LINK_NET || q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
             int st = link_send(m, q, sstep, m->C[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }

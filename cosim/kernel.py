@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
-from .link import ConstantDelay, NoLoss
+from .link import ConstantDelay, NoLoss, is_zero_delay
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -52,7 +52,7 @@ class KLink(ctypes.Structure):
                 ("dst", ctypes.c_int), ("n", ctypes.c_int), ("src_pos", P_int), ("dst_vr", P_uint),
                 ("delay", ctypes.c_longlong), ("ring", P_dbl), ("full", P_int),
                 ("slots", ctypes.c_longlong), ("held", P_dbl), ("has_held", ctypes.c_int),
-                ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong)]
+                ("mode", ctypes.c_int), ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong)]
 
 
 class KCtrl(ctypes.Structure):
@@ -79,11 +79,14 @@ class KModel(ctypes.Structure):
                 ("step", ctypes.c_longlong), ("t0", ctypes.c_double), ("tick_s", ctypes.c_double),
                 ("record_every", ctypes.c_longlong), ("ncol", ctypes.c_int),
                 ("col_kind", P_int), ("col_src", P_int), ("col_pos", P_int),
-                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong), ("py_step", ctypes.c_void_p)]
+                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong), ("py_step", ctypes.c_void_p),
+                ("py_net", ctypes.c_void_p)]
 
 
 PY_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_longlong)
+PY_NET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_longlong, ctypes.c_int)
 LAW_PYTHON = 99
+LINK_RING, LINK_NET = 0, 2
 
 
 class _HeldLink:
@@ -248,8 +251,6 @@ def _controller_reason(plan, hosts) -> str | None:
         rt = host_runtime(host)
         if rt is None:
             return f"controller {c.name} runs in its own process"
-        if rt.transforms:
-            return f"controller {c.name} has a scattering block (runs in Python)"
         if c.period % plan.step:
             return f"controller {c.name} has a period that is not a multiple of the step"
     return None
@@ -267,8 +268,8 @@ def c_law(c, host) -> dict | None:
     """The KCtrl fields of a controller whose law runs in C, or None (stepped in Python)."""
     from .host import InProcessHost
     from .kernel_laws import NotCompiled, law_params, port_reason
-    if type(host) is not InProcessHost or host.runtime.controller is None:
-        return None
+    if type(host) is not InProcessHost or host.runtime.controller is None or host.runtime.transforms:
+        return None          # a scattering block's wave transforms are stepped in Python
     try:
         p = law_params(c.name, host.runtime.controller)
     except NotCompiled:
@@ -293,46 +294,37 @@ def takes_per_agent(plan, hosts, network) -> bool:
         all(c_law(c, h) is not None for c, h in zip(plan.controllers, hosts))
 
 
+def carried_by_network(net_link, step: int) -> bool:
+    """Whether the Python network carries this link from inside the compiled loop
+    (LINK_NET): everything but a constant whole-step delay with no loss, trigger, medium or
+    node — the C ring buffers move only those."""
+    ticks = _delay_ticks(net_link)
+    return (net_link.medium is not None or net_link.node is not None or net_link.trigger is not None
+            or not isinstance(net_link.loss, NoLoss) or ticks is None or ticks % step != 0)
+
+
 def _link_reason(plan, network) -> str | None:
     for l in plan.links:
-        if l.src.kind == "controller" and l.dst.kind == "controller":
-            return f"link {l.name} joins two controllers"
-        if l.size > MAX_VALUES:
+        if l.windows is not None:
+            return f"link {l.name} has a schedule (a switching topology)"
+        nl = None if network is None else network.links[l.index]
+        if l.size > MAX_VALUES and (nl is None or not carried_by_network(nl, plan.step)):
             return f"link {l.name} carries more than {MAX_VALUES} values"
-        if l.loss is not None or l.windows is not None:
-            return f"link {l.name} has loss or a schedule"
-        if l.send is not None:
-            return f"link {l.name} has a send trigger"
-        if network is None:
-            why = _delay_spec_reason(plan, l)
-            if why:
-                return why
-            continue
-        nl = network.links[l.index]      # what the network made of it (a graph's loss, buses)
-        if nl.medium is not None or nl.node is not None:
-            return f"link {l.name} runs over a shared medium or a node"
-        if not isinstance(nl.loss, NoLoss) or nl.windows is not None or nl.trigger is not None:
-            return f"link {l.name} has loss, a schedule or a send trigger"
-        ticks = _delay_ticks(nl)
-        if ticks is None:
-            return f"link {l.name} has a random or time-varying delay"
-        if ticks % plan.step:
-            return f"link {l.name} has a delay that is not a whole number of steps"
-        if l.dst.kind == "controller" and l.dst.names == ["y"] and ticks and \
-                nl.initial_history == "none":
+        if l.dst.kind == "controller" and l.dst.names == ["y"] and l.initial_history == "none" \
+                and not is_zero_delay(l.delay):
             return f"link {l.name} leaves a controller's own output y absent"
     return None
 
 
-def _delay_spec_reason(plan, l) -> str | None:
-    """The delay of a plan's link, before a network is built."""
-    from . import scenario as sc
-    d = l.delay.delay if isinstance(l.delay, sc.ConstantDelaySpec) else l.delay
-    if d is not None and not isinstance(d, (int, float)):
-        return f"link {l.name} has a random or time-varying delay"
-    if d is not None and plan.clock.exact(float(d), l.name) % plan.step:
-        return f"link {l.name} has a delay that is not a whole number of steps"
-    return None
+def _rings_before(order: list[int], carried: set[int]) -> list[int]:
+    """For each carried link of a sending order, how many ring links come before it."""
+    out, rings = [], 0
+    for li in order:
+        if li in carried:
+            out.append(rings)
+        else:
+            rings += 1
+    return out
 
 
 def _ints(values: list, ctype=ctypes.c_int):
@@ -356,6 +348,7 @@ class CompiledLoop:
         self._bind_links()
         self._bind_record()
         self._bind_python()
+        self._bind_net()
 
     def _bind_plants(self) -> None:
         m, plan = self.m, self.m.plan
@@ -430,9 +423,11 @@ class CompiledLoop:
         self.links = plan.links
         self.L = (KLink * max(len(self.links), 1))()
         self._keep_held = [None] * len(self.links)
+        self.net_links = []          # LINK_NET: carried by the Python network (py_net)
         for l in self.links:
             net = m.net.links[l.index]
-            dticks = _delay_ticks(net)
+            mode = LINK_NET if carried_by_network(net, plan.step) else LINK_RING
+            dticks = _delay_ticks(net) if mode == LINK_RING else 0
             slots = dticks // plan.step
             if l.src.kind == "plant":
                 src, src_kind = m.pidx[l.src.component], END_PLANT
@@ -449,17 +444,94 @@ class CompiledLoop:
                 dst, dst_kind, vrs = m.cidx[l.dst.component], END_CONTROLLER, []
             ring = (ctypes.c_double * (max(slots, 1) * l.size))()
             full = (ctypes.c_int * max(slots, 1))()
-            # the tick-0 messages went into the Python network; move them into the ring
-            for _, sent, value in m.net.in_flight(l.index):
-                i = (sent // plan.step) % slots
-                ring[i * l.size:(i + 1) * l.size] = value.tolist()
-                full[i] = 1
+            if mode == LINK_RING:
+                # the tick-0 messages went into the Python network; move them into the ring
+                for _, sent, value in m.net.in_flight(l.index):
+                    i = (sent // plan.step) % slots
+                    ring[i * l.size:(i + 1) * l.size] = value.tolist()
+                    full[i] = 1
+                m.net.account_stretch(l.index, 0, 0, 0)      # and out of the network's queue
+            else:
+                self.net_links.append(l.index)
             held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
             self._keep_held[l.index] = held
             arrays = (_ints(pos), _ints(vrs, ctypes.c_uint), ring, full, held)
             self._keep.append(arrays)
             self.L[l.index] = KLink(src_kind, src, dst_kind, dst, l.size, arrays[0], arrays[1], dticks,
-                                    ring, full, slots, held, int(net.held is not None), 0, 0)
+                                    ring, full, slots, held, int(net.held is not None), mode, 0, 0)
+        # what each link holds, seen from Python: a view of its C buffer and its has_held flag
+        # (a strided view into the KLink array)
+        self.held_views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
+                           for li, l in enumerate(self.links)]
+        stride = ctypes.sizeof(KLink) // 4
+        self.has_held = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
+
+    def _bind_net(self) -> None:
+        """LINK_NET links: the master's own sends, in its order (plants by index, then
+        controllers due at the tick, each by its list of links), go to the network from
+        py_net, and what the network delivers is written into the C held buffers."""
+        m = self.m
+        self._py_net = PY_NET(self._net_step)
+        self.uses_net = bool(self.net_links or m.net.media or m.net.nodes)
+        carried = set(self.net_links)
+        plant_order = [(i, li, pos) for i in range(len(m.plants)) for li, pos in m.plant_out[i]]
+        ctrl_order = [(c.period, j, li, *self.ctrl_out[j][0][port])
+                      for j, c in enumerate(m.plan.controllers) for li, port in m.ctrl_out[j]]
+        self._net_sends = ([e for e in plant_order if e[1] in carried],
+                           [e for e in ctrl_order if e[2] in carried])
+        # the ring links in the master's order of sending, with where each net send stands
+        # in it: a failing send leaves the ring links before it sent (see _count_sent_before)
+        self._ring_order = ([(None, li) for _, li, _ in plant_order if li not in carried],
+                            [(period, li) for period, _, li, _, _ in ctrl_order if li not in carried])
+        self._ring_before = (_rings_before([li for _, li, _ in plant_order], carried),
+                             _rings_before([li for _, _, li, _, _ in ctrl_order], carried))
+        self._net_changed: list[int] = []
+
+    def _net_step(self, tick: int, phase: int) -> int:
+        """py_net: phase 0 after sampling the plants, phase 1 after the controllers."""
+        m = self.m
+        net = m.net
+        at = 0
+        try:
+            if phase == 0:
+                outs = self.outs
+                for i, li, pos in self._net_sends[0]:
+                    net.send(li, tick, outs[i][pos])
+                    at += 1
+            else:
+                ctrl = self.ctrl_out
+                for period, j, li, o, n in self._net_sends[1]:
+                    if tick % period == 0:
+                        net.send(li, tick, ctrl[j][1][o:o + n].copy())
+                    at += 1
+            at = None                       # every message sent: the delivery failed
+            changed = net.deliver(tick)
+            links, views, flags = net.links, self.held_views, self.has_held
+            for li in changed:
+                views[li][:] = links[li].held
+                flags[li] = 1
+            if phase == 0:
+                self._net_changed = changed
+            else:
+                for li in self._net_changed + changed:
+                    m._apply(li)
+            return 0
+        except BaseException as exc:  # noqa: BLE001 - raised again in Python by _fail
+            self._count_sent_before(tick, phase, at)
+            self._py_error = exc
+            return 1
+
+    def _count_sent_before(self, tick: int, phase: int, at: int | None) -> None:
+        """The ring links the master would have sent at this tick before the failing send
+        (at: its index among the phase's net sends; None: all of them)."""
+        order = self._ring_order[phase]
+        upto = len(order) if at is None else self._ring_before[phase][at]
+        for period, li in order[:upto]:
+            if period is None or tick % period == 0:
+                k = self.L[li]
+                k.sent += 1
+                if k.slots == 0:          # no delay: delivered as it is sent
+                    k.delivered += 1
 
     def _bind_python(self) -> None:
         """The controllers stepped in Python read what the C links hold: a numpy view of each
@@ -469,11 +541,7 @@ class CompiledLoop:
         if not self.in_python:
             return
         m = self.m
-        views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
-                 for li, l in enumerate(self.links)]
-        stride = ctypes.sizeof(KLink) // 4
-        flags = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
-        self._held = [_HeldLink(views[li], flags, li) for li in range(len(self.links))]
+        self._held = [_HeldLink(self.held_views[li], self.has_held, li) for li in range(len(self.links))]
         from .host import BatchMemberHost
         single = [j for j in self.in_python if not isinstance(m.hosts[j], BatchMemberHost)]
         self._due = [(j, m.plan.controllers[j].period) for j in single]
@@ -539,7 +607,8 @@ class CompiledLoop:
         model = KModel(self.P, len(m.plants), self.L, len(self.links), self.C, len(plan.controllers),
                        plan.step, plan.start_time, plan.clock.tick, m.record_every, self.ncol,
                        self.col_kind, self.col_src, self.col_pos, buf.ctypes.data_as(P_dbl), rows_cap,
-                       ctypes.cast(self._py_step, ctypes.c_void_p) if self.in_python else None)
+                       ctypes.cast(self._py_step, ctypes.c_void_p) if self.in_python else None,
+                       ctypes.cast(self._py_net, ctypes.c_void_p) if self.uses_net else None)
         res = KResult()
         tick = tick0
         plant_steps = 0
@@ -576,8 +645,9 @@ class CompiledLoop:
             m.ctrl_values[j] = {name: out[o:o + n].copy() for name, (o, n) in ports.items()}
         for l in self.links:
             k = self.L[l.index]
-            m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
-            k.sent = k.delivered = 0
+            if k.mode == LINK_RING:       # a LINK_NET link's statistics are the network's own
+                m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
+                k.sent = k.delivered = 0
 
     def _plant_times(self, tick: int) -> None:
         """The plants' own clocks as their do_step leaves them: t_k + h of the last step."""

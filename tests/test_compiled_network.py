@@ -276,8 +276,8 @@ def test_a_plant_that_overflows_fails_the_same_way(tmp_path):
 
 
 @pytest.mark.parametrize("change,reason", [
-    ('delay = { model = "jitter", mean = 0.01, std = 0.002 }', "random or time-varying delay"),
-    ('loss = { model = "bernoulli", p = 0.1 }', "loss"),
+    ('delay = 0.0\nschedule = [{ edges = [[1, 2], [2, 3]], dwell = 0.004 }, { edges = [[3, 4], [4, 1]], dwell = 0.003 }]',
+     "schedule (a switching topology)"),
 ])
 def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, reason):
     text = OSC.format(engine="auto", stop=0.01, law="nonlinear_sync", params='{ chi = "linear" }',

@@ -80,8 +80,9 @@ def test_event_triggered_agents_over_can(tmp_path):
     assert not pq.read_table(event.results).equals(pq.read_table(every.results))
 
 
-def test_plant_to_plant_link_with_a_trigger_runs_in_python(tmp_path):
-    """The compiled loop carries every value; a link that suppresses some is left to Python."""
+def test_plant_to_plant_link_with_a_trigger_runs_in_the_compiled_loop(tmp_path):
+    """A link that suppresses values is carried by the Python network from inside the compiled
+    loop (tests/test_compiled_carried_links.py checks the bytes)."""
     from cosim.kernel import eligible
     from cosim.resolve import resolve
     from cosim.scenario import load_scenario
@@ -95,5 +96,9 @@ connection = [{ from = "p1.q", to = "p2.u", delay = 0.001 }]
     sc, raw = load_scenario(path)
     assert eligible(resolve(sc, path, raw))[0]
     sc, raw = load_scenario(path, ['connection.0.send={on = "change", absolute = 0.1}'])
-    ok, why = eligible(resolve(sc, path, raw))
-    assert not ok and "send trigger" in why
+    from cosim.net_build import build_network
+    plan = resolve(sc, path, raw)
+    network = build_network(plan)
+    assert eligible(plan, (), network)[0]
+    from cosim.kernel import carried_by_network
+    assert carried_by_network(network.links[0], plan.step)
