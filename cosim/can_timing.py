@@ -269,6 +269,7 @@ class CanBus:
         self.frames = 0
         self.messages = 0
         self._parts_left: dict[int, list] = {}
+        self._sizes: dict[tuple, tuple[int, int]] = {}   # (id, ext, bytes) → (ps, bits), content-free
         self.bits = 0
         self.busy_ps = 0
         self.max_queue = 0
@@ -293,7 +294,9 @@ class CanBus:
         return classic_frame_bits(n, extended, stuffing, can_id, data)
 
     def frame_ps(self, can_id: int, payload, extended: bool = False) -> int:
-        b = self.frame_bits(can_id, payload, extended)
+        return self._duration(self.frame_bits(can_id, payload, extended))
+
+    def _duration(self, b: FrameBits) -> int:
         t = -(-b.nominal * PS // self.bitrate)
         if b.data:
             t += -(-b.data * PS // self.data_bitrate)
@@ -376,9 +379,21 @@ class CanBus:
         segs = self.segments(payload)
         self._parts_left[self._seq] = [len(segs), release_ps]
         for j, seg in enumerate(segs):
-            heapq.heappush(self._arrivals, (release_ps, key, self._seq, j, self.frame_ps(can_id, seg, ext),
-                                            self.frame_bits(can_id, seg, ext).total))
+            heapq.heappush(self._arrivals, (release_ps, key, self._seq, j, *self._frame(can_id, seg, ext)))
         return self._seq
+
+    def _frame(self, can_id: int, seg, ext: bool) -> tuple[int, int]:
+        """(ps, bits) of one frame; cached where they do not depend on the bytes (every
+        stuffing but "exact", and byte counts), as for every periodic stream."""
+        count = isinstance(seg, (int, np.integer))
+        k = (can_id, ext, seg if count else len(seg))
+        got = None if self.stuffing == "exact" and not count else self._sizes.get(k)
+        if got is None:
+            b = self.frame_bits(can_id, seg, ext)
+            got = self._duration(b), b.total
+            if self.stuffing != "exact" or count:
+                self._sizes[k] = got
+        return got
 
     def add_background(self, can_id: int, period: float, nbytes: int = 8, offset: float = 0.0,
                        extended: bool = False) -> None:

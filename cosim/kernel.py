@@ -243,14 +243,12 @@ def _plant_reason(plan) -> str | None:
 
 def _controller_reason(plan, hosts) -> str | None:
     """Why these controllers keep the run in the Python loop. Shipped laws the C code
-    reproduces step in C; every other in-process plug-in (a user's, a batch, a shipped law
-    with a χ C cannot reproduce) is stepped in Python from inside the compiled loop."""
+    reproduces step in C; every other controller (a user's plug-in, a batch, a shipped law
+    with a χ C cannot reproduce, one in its own process over a carrier) is stepped — or
+    sent its tick and awaited — in Python from inside the compiled loop."""
     if plan.controllers and len(hosts) != len(plan.controllers):
         return "controllers run in Python"
     for c, host in zip(plan.controllers, hosts):
-        rt = host_runtime(host)
-        if rt is None:
-            return f"controller {c.name} runs in its own process"
         if c.period % plan.step:
             return f"controller {c.name} has a period that is not a multiple of the step"
     return None
@@ -372,7 +370,11 @@ class CompiledLoop:
         self.ctrl_out = []            # per controller: {port: (offset, size)}, numpy view of out
         self.in_python = []           # controllers stepped in Python at their ticks (py_step)
         laws = [c_law(c, h) for c, h in zip(plan.controllers, m.hosts)]
-        sizes = [sum(p.size for p in host_runtime(h).out_ports.values()) for h in m.hosts]
+        # output ports in the order the C law writes them, or as the host returned them at
+        # tick 0 (a plug-in stepped in Python, in this process or in its own)
+        names = [host_runtime(h).out_names if p is not None else list(m.ctrl_values[j])
+                 for j, (h, p) in enumerate(zip(m.hosts, laws))]
+        sizes = [sum(m.ctrl_values[j][name].size for name in names[j]) for j in range(len(laws))]
         # the Python controllers' outputs in one block, so that a batch writes each port of
         # all its agents with one numpy assignment
         self.py_block = np.zeros(max(sum(n for n, p in zip(sizes, laws) if p is None), 1))
@@ -382,9 +384,9 @@ class CompiledLoop:
             rt = host_runtime(m.hosts[j])
             p = laws[j]
             ports, at = {}, 0
-            for name in rt.out_names:
-                ports[name] = (at, rt.out_ports[name].size)
-                at += rt.out_ports[name].size
+            for name in names[j]:
+                ports[name] = (at, m.ctrl_values[j][name].size)
+                at += ports[name][1]
             # what the tick-0 step returned
             first = [v for name in ports for v in m.ctrl_values[j][name].tolist()]
             if p is None:
