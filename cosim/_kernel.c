@@ -5,7 +5,7 @@
  * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
  * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
  * spring_damper) and the recorder's rows. Links with loss or a random or time-varying
- * delay are "scheduled" (mode 1): their schedule does not depend on the values, so
+ * delay are "scheduled" (LINK_SCHED): their schedule does not depend on the values, so
  * cosim/kernel_links.py draws it per chunk in Python and C moves the values by it. It does exactly what cosim/master.py does for
  * such a stretch, in the same order and with the same floating-point operations (built
  * with -ffp-contract=off, neighbour sums in slot order from 0.0), so the two give
@@ -48,9 +48,9 @@ typedef struct {
     long long slots;       /* delay / step (0: no delay) */
     double *held;          /* n: what the receiver holds (hold-last) */
     int has_held;          /* 0 before the first arrival under initial history "none" */
-    int mode;              /* 0: the ring of a constant delay, 1: scheduled (sched_send) */
+    int mode;              /* LINK_RING, LINK_SCHED (sched_send) or LINK_NET (py_net) */
     long long sent, delivered;   /* messages in this stretch (the network's statistics) */
-    /* mode 1: per chunk, whether each message is dropped and which arrivals happen at which
+    /* LINK_SCHED: per chunk, whether each message is dropped and which arrivals happen at which
      * step (cosim/kernel_links.py); the values in flight are kept by message number */
     double *store;         /* cap * n: message i at i % cap */
     long long cap;
@@ -66,6 +66,12 @@ typedef struct {
     const signed char *act;
     long long act0;
 } KLink;
+
+/* LINK_NET: a link on a shared medium or a node, with a send trigger, loss or a random or
+ * time-varying delay. Python's network carries its messages from inside the loop: py_net
+ * is called twice per tick, where master.py sends and delivers, and writes what the
+ * receiver holds into held / has_held (and a plant's inputs itself). */
+enum { LINK_RING = 0, LINK_SCHED = 1, LINK_NET = 2 };
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
        LAW_SPRING_CHI = 5,       /* nonlinear_sync with the dynamic spring-damper χ */
@@ -106,6 +112,12 @@ enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_
 /* Steps every LAW_PYTHON controller due at the tick (their outputs into KCtrl.out);
  * nonzero: it failed, and Python holds the error. */
 typedef int (*py_step_f)(long long tick);
+/* phase 0: after the plants were sampled (their messages, then the first delivery);
+ * phase 1: after the controllers (their messages, the second delivery, plant inputs).
+ * Each runs before the ring links' work of its phase, so that a failure in it finds them
+ * as the Python master would have left them but for the messages it sent before (which
+ * kernel.py counts). */
+typedef int (*py_net_f)(long long tick, int phase);
 
 typedef struct {
     int code;
@@ -129,6 +141,7 @@ typedef struct {
     double *rec;           /* rec_cap rows of 1 + ncol */
     long long rec_cap;
     void *py_step;         /* py_step_f, or NULL without LAW_PYTHON controllers */
+    void *py_net;          /* py_net_f, or NULL without LINK_NET links (and media, nodes) */
 } KModel;
 
 /* sizeof and offsetof of every structure shared with ctypes, for kernel.py to compare */
@@ -155,7 +168,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
         F(KModel, nc), F(KModel, step), F(KModel, t0), F(KModel, tick_s), F(KModel, record_every),
         F(KModel, ncol), F(KModel, col_kind), F(KModel, col_src), F(KModel, col_pos),
-        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step),
+        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step), F(KModel, py_net),
     };
     int n = (int)(sizeof v / sizeof v[0]);
     for (int i = 0; i < n && i < cap; i++) out[i] = v[i];
@@ -223,7 +236,7 @@ static int slot_on(const KLink *q, long long s) {
 
 /* At send step s, the message sent D steps ago on a delayed link arrives. */
 static int link_deliver(KModel *m, KLink *q, long long s) {
-    if (q->mode == 1) return sched_deliver(m, q, 2 * s);
+    if (q->mode == LINK_SCHED) return sched_deliver(m, q, 2 * s);
     if (q->slots == 0) return 0;
     long long i = s % q->slots;
     if (!q->full[i]) return 0;
@@ -234,7 +247,7 @@ static int link_deliver(KModel *m, KLink *q, long long s) {
 /* The sender's current value leaves at send step s: at once without delay, else into the
  * slot s % D that link_deliver emptied at this step. */
 static int link_send(KModel *m, KLink *q, long long s, const double *src) {
-    if (q->mode == 1) return sched_send(m, q, s, src);
+    if (q->mode == LINK_SCHED) return sched_send(m, q, s, src);
     double msg[64];
     double *dst = q->slots == 0 ? msg : q->ring + (size_t)((s % q->slots) * q->n);
     for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
@@ -401,8 +414,13 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
                 if (!isfinite(p->out[j])) { res->index = j; FAIL(K_NAN, i, 0); }
         }
         /* the network delivers what is due at k, plant outputs are sent */
+        if (m->py_net) {     /* first: a failure there leaves these ring links untouched */
+            int st = ((py_net_f)m->py_net)(k, 0);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
+            if (q->mode == LINK_NET) continue;
             int st = link_deliver(m, q, sstep);
             if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
@@ -421,9 +439,13 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             int st = ((py_step_f)m->py_step)(k);
             if (st) FAIL(K_PYTHON, 0, st);
         }
+        if (m->py_net) {
+            int st = ((py_net_f)m->py_net)(k, 1);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
-            if (q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
+            if (q->mode == LINK_NET || q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
             int st = link_send(m, q, sstep, m->C[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }

@@ -31,7 +31,7 @@ import numpy as np
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
 from .kernel_links import ScheduledLinks, ring_hand_back, scheduled
-from .link import ConstantDelay
+from .link import ConstantDelay, NoLoss, is_zero_delay
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -54,7 +54,7 @@ class KLink(ctypes.Structure):
                 ("delay", ctypes.c_longlong), ("ring", P_dbl), ("full", P_int),
                 ("slots", ctypes.c_longlong), ("held", P_dbl), ("has_held", ctypes.c_int),
                 ("mode", ctypes.c_int), ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong),
-                # mode 1, scheduled links (cosim.kernel_links)
+                # LINK_SCHED, scheduled links (cosim.kernel_links)
                 ("store", P_dbl), ("cap", ctypes.c_longlong), ("msg", ctypes.c_longlong),
                 ("drop", ctypes.POINTER(ctypes.c_byte)), ("drop0", ctypes.c_longlong),
                 ("ev", ctypes.POINTER(ctypes.c_longlong)), ("n_ev", ctypes.c_longlong),
@@ -87,11 +87,14 @@ class KModel(ctypes.Structure):
                 ("step", ctypes.c_longlong), ("t0", ctypes.c_double), ("tick_s", ctypes.c_double),
                 ("record_every", ctypes.c_longlong), ("ncol", ctypes.c_int),
                 ("col_kind", P_int), ("col_src", P_int), ("col_pos", P_int),
-                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong), ("py_step", ctypes.c_void_p)]
+                ("rec", P_dbl), ("rec_cap", ctypes.c_longlong), ("py_step", ctypes.c_void_p),
+                ("py_net", ctypes.c_void_p)]
 
 
 PY_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_longlong)
+PY_NET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_longlong, ctypes.c_int)
 LAW_PYTHON = 99
+LINK_RING, LINK_SCHED, LINK_NET = 0, 1, 2
 
 
 class _HeldLink:
@@ -245,16 +248,12 @@ def _plant_reason(plan) -> str | None:
 
 def _controller_reason(plan, hosts) -> str | None:
     """Why these controllers keep the run in the Python loop. Shipped laws the C code
-    reproduces step in C; every other in-process plug-in (a user's, a batch, a shipped law
-    with a χ C cannot reproduce) is stepped in Python from inside the compiled loop."""
+    reproduces step in C; every other controller (a user's plug-in, a batch, a shipped law
+    with a χ C cannot reproduce, one in its own process over a carrier) is stepped — or
+    sent its tick and awaited — in Python from inside the compiled loop."""
     if plan.controllers and len(hosts) != len(plan.controllers):
         return "controllers run in Python"
     for c, host in zip(plan.controllers, hosts):
-        rt = host_runtime(host)
-        if rt is None:
-            return f"controller {c.name} runs in its own process"
-        if rt.transforms:
-            return f"controller {c.name} has a scattering block (runs in Python)"
         if c.period % plan.step:
             return f"controller {c.name} has a period that is not a multiple of the step"
     return None
@@ -272,8 +271,8 @@ def c_law(c, host) -> dict | None:
     """The KCtrl fields of a controller whose law runs in C, or None (stepped in Python)."""
     from .host import InProcessHost
     from .kernel_laws import NotCompiled, law_params, port_reason
-    if type(host) is not InProcessHost or host.runtime.controller is None:
-        return None
+    if type(host) is not InProcessHost or host.runtime.controller is None or host.runtime.transforms:
+        return None          # a scattering block's wave transforms are stepped in Python
     try:
         p = law_params(c.name, host.runtime.controller)
     except NotCompiled:
@@ -298,28 +297,49 @@ def takes_per_agent(plan, hosts, network) -> bool:
         all(c_law(c, h) is not None for c, h in zip(plan.controllers, hosts))
 
 
+def carried_by_network(net_link, step: int) -> bool:
+    """Whether the Python network carries this link from inside the compiled loop
+    (LINK_NET): everything but a constant whole-step delay with no loss, trigger, medium or
+    node — the C ring buffers move only those."""
+    ticks = _delay_ticks(net_link)
+    return (net_link.medium is not None or net_link.node is not None or net_link.trigger is not None
+            or not isinstance(net_link.loss, NoLoss) or ticks is None or ticks % step != 0)
+
+
 def _link_reason(plan, network) -> str | None:
     for l in plan.links:
-        if l.src.kind == "controller" and l.dst.kind == "controller":
-            return f"link {l.name} joins two controllers"
-        if l.size > MAX_VALUES:
+        nl = None if network is None else network.links[l.index]
+        if l.size > MAX_VALUES and (nl is None or not carried_by_network(nl, plan.step)):
             return f"link {l.name} carries more than {MAX_VALUES} values"
-        if l.send is not None:
-            return f"link {l.name} has a send trigger"
-        if network is None:
+        if l.dst.kind != "controller":
             continue
-        nl = network.links[l.index]      # what the network made of it (a graph's loss, buses)
-        if nl.medium is not None or nl.node is not None:
-            return f"link {l.name} runs over a shared medium or a node"
-        if nl.trigger is not None:
-            return f"link {l.name} has a send trigger"
-        if l.dst.kind == "controller" and l.dst.names != ["nbr"] and nl.windows is not None:
+        # a C law reads its own output y as held: a switched or possibly absent y is Python's
+        if l.windows is not None and l.dst.names != ["nbr"]:
             return f"link {l.name} has a switching schedule into the single port {l.dst.names[0]}"
-        absent = scheduled(nl, plan.step) or _delay_ticks(nl)
-        if l.dst.kind == "controller" and l.dst.names == ["y"] and absent and \
-                nl.initial_history == "none":
+        if l.dst.names == ["y"] and l.initial_history == "none" and \
+                (not is_zero_delay(l.delay) or l.loss is not None or (nl is not None and not nl.direct)):
             return f"link {l.name} leaves a controller's own output y absent"
     return None
+
+
+def _needs_network(net) -> bool:
+    """A run whose network has media or nodes, or a link with a send trigger: its links of
+    other than constant whole-step delays are all carried by the Python network (LINK_NET),
+    which keeps the order of sends and failures in one place; otherwise they are scheduled
+    (LINK_SCHED, drawn per chunk: much cheaper per message)."""
+    return bool(net.media or net.nodes) or any(l.medium is not None or l.node is not None
+                                                or l.trigger is not None for l in net.links)
+
+
+def _rings_before(order: list[int], carried: set[int]) -> list[int]:
+    """For each carried link of a sending order, how many ring links come before it."""
+    out, rings = [], 0
+    for li in order:
+        if li in carried:
+            out.append(rings)
+        else:
+            rings += 1
+    return out
 
 
 def _ints(values: list, ctype=ctypes.c_int):
@@ -343,6 +363,7 @@ class CompiledLoop:
         self._bind_links()
         self._bind_record()
         self._bind_python()
+        self._bind_net()
 
     def _bind_plants(self) -> None:
         m, plan = self.m, self.m.plan
@@ -366,7 +387,11 @@ class CompiledLoop:
         self.ctrl_out = []            # per controller: {port: (offset, size)}, numpy view of out
         self.in_python = []           # controllers stepped in Python at their ticks (py_step)
         laws = [c_law(c, h) for c, h in zip(plan.controllers, m.hosts)]
-        sizes = [sum(p.size for p in host_runtime(h).out_ports.values()) for h in m.hosts]
+        # output ports in the order the C law writes them, or as the host returned them at
+        # tick 0 (a plug-in stepped in Python, in this process or in its own)
+        names = [host_runtime(h).out_names if p is not None else list(m.ctrl_values[j])
+                 for j, (h, p) in enumerate(zip(m.hosts, laws))]
+        sizes = [sum(m.ctrl_values[j][name].size for name in names[j]) for j in range(len(laws))]
         # the Python controllers' outputs in one block, so that a batch writes each port of
         # all its agents with one numpy assignment
         self.py_block = np.zeros(max(sum(n for n, p in zip(sizes, laws) if p is None), 1))
@@ -377,9 +402,9 @@ class CompiledLoop:
             rt = host_runtime(m.hosts[j])
             p = laws[j]
             ports, at = {}, 0
-            for name in rt.out_names:
-                ports[name] = (at, rt.out_ports[name].size)
-                at += rt.out_ports[name].size
+            for name in names[j]:
+                ports[name] = (at, m.ctrl_values[j][name].size)
+                at += ports[name][1]
             # what the tick-0 step returned
             first = [v for name in ports for v in m.ctrl_values[j][name].tolist()]
             if p is None:
@@ -421,11 +446,16 @@ class CompiledLoop:
         self.L = (KLink * max(len(self.links), 1))()
         self._keep_held = [None] * len(self.links)
         self._keep_ring = [None] * len(self.links)
+        self.net_links = []          # LINK_NET: carried by the Python network (py_net)
         self.sched = ScheduledLinks(m, self.L)
+        carry = _needs_network(m.net)
         for l in self.links:
             net = m.net.links[l.index]
-            mode = int(scheduled(net, plan.step))
-            dticks = 0 if mode else _delay_ticks(net)
+            if carry:
+                mode = LINK_NET if carried_by_network(net, plan.step) else LINK_RING
+            else:
+                mode = LINK_SCHED if scheduled(net, plan.step) else LINK_RING
+            dticks = _delay_ticks(net) if mode == LINK_RING else 0
             slots = dticks // plan.step
             if l.src.kind == "plant":
                 src, src_kind = m.pidx[l.src.component], END_PLANT
@@ -442,11 +472,15 @@ class CompiledLoop:
                 dst, dst_kind, vrs = m.cidx[l.dst.component], END_CONTROLLER, []
             ring = (ctypes.c_double * (max(slots, 1) * l.size))()
             full = (ctypes.c_int * max(slots, 1))()
-            # the tick-0 messages went into the Python network; move them into the ring
-            for _, sent, value in ([] if mode else m.net.in_flight(l.index)):
-                i = (sent // plan.step) % slots
-                ring[i * l.size:(i + 1) * l.size] = value.tolist()
-                full[i] = 1
+            if mode == LINK_RING:
+                # the tick-0 messages went into the Python network; move them into the ring
+                for _, sent, value in m.net.in_flight(l.index):
+                    i = (sent // plan.step) % slots
+                    ring[i * l.size:(i + 1) * l.size] = value.tolist()
+                    full[i] = 1
+                m.net.account_stretch(l.index, 0, 0, 0)      # and out of the network's queue
+            elif mode == LINK_NET:
+                self.net_links.append(l.index)
             held = _doubles([0.0] * l.size if net.held is None else net.held.tolist())
             self._keep_held[l.index] = held
             self._keep_ring[l.index] = (ring, full)
@@ -454,12 +488,86 @@ class CompiledLoop:
             self._keep.append(arrays)
             self.L[l.index] = KLink(src_kind=src_kind, src=src, dst_kind=dst_kind, dst=dst, n=l.size,
                                     src_pos=arrays[0], dst_vr=arrays[1], delay=dticks, ring=ring,
-                                    full=full, slots=slots, held=held, has_held=int(net.held is not None))
-            if mode:
+                                    full=full, slots=slots, held=held, has_held=int(net.held is not None),
+                                    mode=mode)
+            if mode == LINK_SCHED:    # its tick-0 messages move from the network to its store
                 every = plan.step if src_kind == END_PLANT else plan.controllers[src].period
                 self.sched.bind(l.index, src_kind == END_PLANT, every)
             if net.windows is not None and dst_kind == END_CONTROLLER:
                 self.sched.bind_switching(l.index)
+        # what each link holds, seen from Python: a view of its C buffer and its has_held flag
+        # (a strided view into the KLink array)
+        self.held_views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
+                           for li, l in enumerate(self.links)]
+        stride = ctypes.sizeof(KLink) // 4
+        self.has_held = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
+
+    def _bind_net(self) -> None:
+        """LINK_NET links: the master's own sends, in its order (plants by index, then
+        controllers due at the tick, each by its list of links), go to the network from
+        py_net, and what the network delivers is written into the C held buffers."""
+        m = self.m
+        self._py_net = PY_NET(self._net_step)
+        self.uses_net = bool(self.net_links or m.net.media or m.net.nodes)
+        carried = set(self.net_links)
+        plant_order = [(i, li, pos) for i in range(len(m.plants)) for li, pos in m.plant_out[i]]
+        ctrl_order = [(c.period, j, li, *self.ctrl_out[j][0][port])
+                      for j, c in enumerate(m.plan.controllers) for li, port in m.ctrl_out[j]]
+        self._net_sends = ([e for e in plant_order if e[1] in carried],
+                           [e for e in ctrl_order if e[2] in carried])
+        # the ring links in the master's order of sending, with where each net send stands
+        # in it: a failing send leaves the ring links before it sent (see _count_sent_before)
+        self._ring_order = ([(None, li) for _, li, _ in plant_order if li not in carried],
+                            [(period, li) for period, _, li, _, _ in ctrl_order if li not in carried])
+        self._ring_before = (_rings_before([li for _, li, _ in plant_order], carried),
+                             _rings_before([li for _, _, li, _, _ in ctrl_order], carried))
+        self._net_changed: list[int] = []
+
+    def _net_step(self, tick: int, phase: int) -> int:
+        """py_net: phase 0 after sampling the plants, phase 1 after the controllers."""
+        m = self.m
+        net = m.net
+        at = 0
+        try:
+            if phase == 0:
+                outs = self.outs
+                for i, li, pos in self._net_sends[0]:
+                    net.send(li, tick, outs[i][pos])
+                    at += 1
+            else:
+                ctrl = self.ctrl_out
+                for period, j, li, o, n in self._net_sends[1]:
+                    if tick % period == 0:
+                        net.send(li, tick, ctrl[j][1][o:o + n].copy())
+                    at += 1
+            at = None                       # every message sent: the delivery failed
+            changed = net.deliver(tick)
+            links, views, flags = net.links, self.held_views, self.has_held
+            for li in changed:
+                views[li][:] = links[li].held
+                flags[li] = 1
+            if phase == 0:
+                self._net_changed = changed
+            else:
+                for li in self._net_changed + changed:
+                    m._apply(li)
+            return 0
+        except BaseException as exc:  # noqa: BLE001 - raised again in Python by _fail
+            self._count_sent_before(tick, phase, at)
+            self._py_error = exc
+            return 1
+
+    def _count_sent_before(self, tick: int, phase: int, at: int | None) -> None:
+        """The ring links the master would have sent at this tick before the failing send
+        (at: its index among the phase's net sends; None: all of them)."""
+        order = self._ring_order[phase]
+        upto = len(order) if at is None else self._ring_before[phase][at]
+        for period, li in order[:upto]:
+            if period is None or tick % period == 0:
+                k = self.L[li]
+                k.sent += 1
+                if k.slots == 0:          # no delay: delivered as it is sent
+                    k.delivered += 1
 
     def _bind_python(self) -> None:
         """The controllers stepped in Python read what the C links hold: a numpy view of each
@@ -469,11 +577,8 @@ class CompiledLoop:
         if not self.in_python:
             return
         m = self.m
-        views = [np.frombuffer(self._keep_held[li], dtype=np.float64)[:l.size]
-                 for li, l in enumerate(self.links)]
-        stride = ctypes.sizeof(KLink) // 4
-        flags = np.frombuffer(self.L, dtype=np.int32)[KLink.has_held.offset // 4::stride]
-        self._held = [_HeldLink(views[li], flags, li, m.net.links[li]) for li in range(len(self.links))]
+        self._held = [_HeldLink(self.held_views[li], self.has_held, li, m.net.links[li])
+                      for li in range(len(self.links))]
         from .host import BatchMemberHost
         single = [j for j in self.in_python if not isinstance(m.hosts[j], BatchMemberHost)]
         self._due = [(j, m.plan.controllers[j].period) for j in single]
@@ -544,7 +649,8 @@ class CompiledLoop:
         model = KModel(self.P, len(m.plants), self.L, len(self.links), self.C, len(plan.controllers),
                        plan.step, plan.start_time, plan.clock.tick, m.record_every, self.ncol,
                        self.col_kind, self.col_src, self.col_pos, buf.ctypes.data_as(P_dbl), rows_cap,
-                       ctypes.cast(self._py_step, ctypes.c_void_p) if self.in_python else None)
+                       ctypes.cast(self._py_step, ctypes.c_void_p) if self.in_python else None,
+                       ctypes.cast(self._py_net, ctypes.c_void_p) if self.uses_net else None)
         res = KResult()
         tick = tick0
         plant_steps = 0
@@ -612,16 +718,17 @@ class CompiledLoop:
         self.sched.hand_back()
         for l in self.links:
             k = self.L[l.index]
+            if k.mode == LINK_NET:        # a LINK_NET link's state is the network's own
+                continue
             net = m.net.links[l.index]
             held = self._keep_held[l.index]
             net.held = np.frombuffer(held, dtype=np.float64)[:l.size].copy() if k.has_held else None
-            if k.mode:
-                continue
-            m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
-            k.sent = k.delivered = 0
-            ring, full = self._keep_ring[l.index]
-            ring_hand_back(m.net, l.index, k, np.frombuffer(ring, dtype=np.float64),
-                           np.frombuffer(full, dtype=np.int32), tick, m.plan.step)
+            if k.mode == LINK_RING:
+                m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
+                k.sent = k.delivered = 0
+                ring, full = self._keep_ring[l.index]
+                ring_hand_back(m.net, l.index, k, np.frombuffer(ring, dtype=np.float64),
+                               np.frombuffer(full, dtype=np.int32), tick, m.plan.step)
 
     def _plant_times(self, tick: int) -> None:
         """The plants' own clocks as their do_step leaves them: t_k + h of the last step."""

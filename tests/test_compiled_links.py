@@ -186,10 +186,17 @@ def test_inactive_slots_are_skipped_in_c(tmp_path, monkeypatch):
     assert (py.out_dir / "results.parquet").read_bytes() != (cc.out_dir / "results.parquet").read_bytes()
 
 
-def test_a_switching_single_port_runs_in_python(tmp_path):
-    text = EXPLICIT.replace('to = "ka.y"\n', 'to = "ka.y"\nactive = [[0.0, 0.05]]\n')
+@pytest.mark.parametrize("change,reason", [
+    ('active = [[0.0, 0.05]]\n', "switching schedule into the single port y"),
+    ('loss = {{ model = "bernoulli", p = 0.2 }}\ninitial_history = "none"\n', "own output y absent"),
+])
+def test_what_a_c_law_cannot_read_runs_in_python(tmp_path, change, reason):
+    """A C law reads its own output y as held: a y that is switched or may be absent
+    (what Python hands the plug-in as None) keeps the run in the Python loop."""
+    text = EXPLICIT.replace('to = "ka.y"\n', 'to = "ka.y"\n' + change)
     py, cc = both_engines(tmp_path, text.replace('engine = "{engine}"', 'engine = "auto"'))
-    assert cc.run["engine"] == "python" and "single port y" in cc.run["engine_reason"]
+    assert py.status == cc.status          # (output_sync fails without its y: the Python loop's way)
+    assert cc.run["engine"] == "python" and reason in cc.run["engine_reason"], cc.run["engine_reason"]
 
 
 # -- the vectorized draws are the scalar ones ---------------------------------------------

@@ -275,19 +275,6 @@ def test_a_plant_that_overflows_fails_the_same_way(tmp_path):
     assert "fmi2DoStep returned error at t = 0 s" in cc.run["error"]["message"]
 
 
-@pytest.mark.parametrize("change,more,reason", [
-    ('delay = 0.0\nsend = { on = "change", absolute = 0.01 }', "", "send trigger"),
-    ('delay = { model = "can", bus = "can0" }', '\n[network.buses.can0]\nkind = "can"\n', "shared medium"),
-])
-def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, more, reason):
-    text = OSC.format(engine="auto", stop=0.01, law="nonlinear_sync", params='{ chi = "linear" }',
-                      topology="ring", history="hold_initial", delay=0.0)
-    text = text.replace("delay = 0.0", change) + more
-    res = run_scenario(write(tmp_path, text), tmp_path / "out", plots=False)
-    assert res.status == "complete", res.run["error"]
-    assert res.run["engine"] == "python" and reason in res.run["engine_reason"], res.run["engine_reason"]
-
-
 PYTHON_LAWS = [      # stepped in Python from inside the compiled loop, per agent or as a batch
     ("nonlinear_sync", '{ chi = "tanh", K = 1.5 }', "true"),           # numpy's tanh: not in C
     ("nonlinear_sync", '{ chi = "cubic", K = 0.7 }', "false"),
