@@ -296,3 +296,13 @@ def test_switching_spring_damper_chi_in_c(tmp_path):
                           law="nonlinear_sync", params=params, topology="complete", history="none",
                           delay=DELAYS["jitter_preserve"])
     assert_same(py, cc)
+
+
+def test_a_failing_delay_with_a_batch_in_python(tmp_path):
+    """The Python loop that runs the failing tick reads the batch's slots from the network."""
+    text = CHUNKED.replace("[agents.graph]", "batch = true\n\n[agents.graph]")
+    py, cc = both_engines(tmp_path, text, stop=0.08, flush=6, law="nonlinear_sync",
+                          params='{ chi = "tanh", K = 1.5 }', topology="ring", history="zero",
+                          delay='{ model = "function", expr = "0.002 + 0 * np.sqrt(0.0405 - t)" }')
+    assert_same(py, cc, status="failed")
+    assert "batch" in cc.run["controllers"]["c1"] and "is nan" in cc.run["error"]["message"]
