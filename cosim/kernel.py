@@ -10,8 +10,11 @@ which calls the FMUs' own function pointers over preallocated buffers and runs t
 `cosim.kernel_laws` knows in C. Every other in-process plug-in (a user's, a batch, a
 shipped law with a χ C cannot reproduce) is stepped in Python at its ticks through one
 callback per tick (`py_step`), reading what the C links hold; a batch (cosim.batch)
-writes each output port of all its agents with one assignment. It reproduces the Python
-master's order of operations and floating-point operations exactly;
+writes each output port of all its agents with one assignment. Links with loss or a
+random or time-varying delay are scheduled per chunk by `cosim.kernel_links` (LINK_SCHED)
+or, in runs with media, nodes or send triggers, carried by the Python network through
+`py_net` (LINK_NET). It reproduces the Python master's order of operations and
+floating-point operations exactly;
 `tests/test_compiled_network.py` checks the bytes per law and for Python plug-ins.
 Anything else runs in the Python loop, and `eligible` says why.
 """

@@ -79,7 +79,7 @@ class _Scheduled:
         link.fifo_queue.clear()
         link.heap.clear()
         net._pending.discard(index)
-        klink.mode, klink.msg, klink.cap = 1, self.msg, self.cap
+        klink.msg, klink.cap = self.msg, self.cap
         klink.store = _ptr(self.store, _DBL)
         self.chunk = None
 
