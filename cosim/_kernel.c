@@ -1,7 +1,8 @@
 /* The compiled stepping loop of the master (cosim.kernel).
  *
- * It runs stretches of ticks in which plants, constant-delay links and the shipped
- * coupling laws take part: Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
+ * It runs stretches of ticks of plants, constant-delay links and the shipped coupling
+ * laws, calling back into Python for the controllers and links it does not carry itself
+ * (py_step, py_net): Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
  * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
  * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
  * spring_damper) and the recorder's rows. It does exactly what cosim/master.py does for

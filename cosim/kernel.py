@@ -1,19 +1,22 @@
 """The compiled stepping loop: plants, constant-delay links and the shipped coupling laws
-without Python in the loop.
+without Python in the loop; the rest of a networked run called from it.
 
 A Python loop over FMI calls and plug-in steps costs microseconds per call; the stepping
-itself of a small FMU, or one Kuramoto term, costs less. For runs with Jacobi stepping,
-Co-Simulation plants at the base step, constant whole-step delays and in-process
-controllers, the master hands the whole run after tick 0 to `_kernel.c` (compiled with
-the system C compiler on first use, cached by source, compiler, flags and machine),
-which calls the FMUs' own function pointers over preallocated buffers and runs the laws
-`cosim.kernel_laws` knows in C. Every other in-process plug-in (a user's, a batch, a
-shipped law with a χ C cannot reproduce) is stepped in Python at its ticks through one
-callback per tick (`py_step`), reading what the C links hold; a batch (cosim.batch)
-writes each output port of all its agents with one assignment. It reproduces the Python
-master's order of operations and floating-point operations exactly;
-`tests/test_compiled_network.py` checks the bytes per law and for Python plug-ins.
-Anything else runs in the Python loop, and `eligible` says why.
+itself of a small FMU, or one Kuramoto term, costs less. For runs with Jacobi stepping and
+Co-Simulation plants at the base step, the master hands the whole run after tick 0 to
+`_kernel.c` (compiled with the system C compiler on first use, cached by source,
+compiler, flags and machine), which calls the FMUs' own function pointers over
+preallocated buffers, moves constant whole-step delays through ring buffers and runs the
+laws `cosim.kernel_laws` knows in C. From inside it, Python does what stays Python:
+every other controller (a user's plug-in, a batch, a shipped law with a χ C cannot
+reproduce, a scattering block, a controller in its own process) at its ticks through one
+callback per tick (`py_step`), reading what the C links hold — a batch (cosim.batch)
+writes each output port of all its agents with one assignment; and every other link
+(random or time-varying delays, loss, triggers, media, nodes) through the Python network
+itself, twice per tick (`py_net`). It reproduces the Python master's order of operations
+and floating-point operations exactly; tests/test_compiled_network.py and
+tests/test_compiled_carried_links.py check the bytes. Anything else runs in the Python
+loop, and `eligible` says why.
 """
 
 from __future__ import annotations

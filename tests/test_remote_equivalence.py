@@ -26,17 +26,22 @@ def run(scenario: str, out: Path, carrier: str, extra=()):
 @pytest.mark.parametrize("scenario,stop", [("ex3_delayed_tracking.toml", 4.0),
                                            ("scattering_path3.toml", 3.0)])
 def test_inproc_zenoh_and_can_give_identical_results(tmp_path, scenario, stop):
+    """The remote runs step in the compiled loop (their controllers called from inside it);
+    the reference is the in-process run of the Python loop."""
     tables = {}
     for carrier in ("inproc", "zenoh", "can"):
-        res = run(scenario, tmp_path / carrier, carrier, [f"simulation.stop_time={stop}"])
+        engine = "python" if carrier == "inproc" else "compiled"
+        res = run(scenario, tmp_path / carrier, carrier, [f"simulation.stop_time={stop}",
+                                                          f"simulation.engine={engine}"])
         assert res.status == "complete", res.run["error"]
-        tables[carrier] = pq.read_table(res.results)
+        assert res.run["engine"] == engine
+        tables[carrier] = (res.results.read_bytes(), pq.read_table(res.results))
         if carrier != "inproc":
             stats = res.run["host_stats"]
             assert stats and all(s["carrier"] == carrier and s["exit"] == 0 for s in stats.values())
-    assert tables["inproc"].num_rows == int(round(stop / 0.01)) + 1
-    assert tables["zenoh"].equals(tables["inproc"])
-    assert tables["can"].equals(tables["inproc"])
+    assert tables["inproc"][1].num_rows == int(round(stop / 0.01)) + 1
+    assert tables["zenoh"][0] == tables["inproc"][0]
+    assert tables["can"][0] == tables["inproc"][0]
 
 
 @pytest.mark.parametrize("carrier", ["zenoh", "can"])
