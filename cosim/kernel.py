@@ -495,6 +495,8 @@ class CompiledLoop:
     def _net_step(self, tick: int, phase: int) -> int:
         """py_net: phase 0 after sampling the plants, phase 1 after the controllers."""
         m = self.m
+        if m.stop_requested and phase == 0:      # SIGTERM: end the stretch at this tick
+            return 2
         net = m.net
         at = 0
         try:
