@@ -1,15 +1,16 @@
 /* The compiled stepping loop of the master (cosim.kernel).
  *
- * It runs stretches of ticks in which plants, constant-delay links and the shipped
- * coupling laws take part: Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
+ * It runs stretches of ticks of plants, constant-delay links and the shipped coupling
+ * laws, calling back into Python for the controllers and links it does not carry itself
+ * (py_step, py_net): Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
  * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
  * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
  * spring_damper) and the recorder's rows. Links with loss or a random or time-varying
  * delay are "scheduled" (LINK_SCHED): their schedule does not depend on the values, so
- * cosim/kernel_links.py draws it per chunk in Python and C moves the values by it. It does exactly what cosim/master.py does for
- * such a stretch, in the same order and with the same floating-point operations (built
- * with -ffp-contract=off, neighbour sums in slot order from 0.0), so the two give
- * identical bytes; Python keeps everything else.
+ * cosim/kernel_links.py draws it per chunk in Python and C moves the values by it. It
+ * does exactly what cosim/master.py does for such a stretch, in the same order and with
+ * the same floating-point operations (built with -ffp-contract=off, neighbour sums in
+ * slot order from 0.0), so the two give identical bytes; Python keeps everything else.
  */
 #include <math.h>
 #include <stdbool.h>
