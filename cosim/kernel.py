@@ -660,6 +660,8 @@ class CompiledLoop:
                        ctypes.cast(self._py_net, ctypes.c_void_p) if self.uses_net else None)
         res = KResult()
         tick = tick0
+        self._handed = False
+        self.ticks_done = tick0        # the last tick whose exchange completed (as the Python loop counts)
         plant_steps = 0
         # bounded chunks: Ctrl-C, SIGTERM and the progress bar are served between them
         chunk = max(1, min((rows_cap * m.record_every) // plan.step, 100_000, self.sched.chunk_steps()))
@@ -676,9 +678,14 @@ class CompiledLoop:
                         n, handover = (fail - tick) // plan.step - 1, True
                 res.code, res.tick = 0, tick
                 rows = self.lib.cosim_kernel_run(ctypes.byref(model), tick, n, ctypes.byref(res)) if n else 0
+                # a failed doStep (or a terminate) leaves the tick it started from complete;
+                # any other failure or a stop, the tick before the one it happened at
+                self.ticks_done = res.tick if res.code in (0, 1, 3) else res.tick - plan.step
                 self.sched.end_chunk()
                 if rows:
                     m.rec.append_block(buf[:rows])
+                if res.code == 2:
+                    self._sample_in_python(res.tick)
                 if res.code:
                     self._fail(res)
                 for p in plan.plants:     # steps at ticks in [tick, res.tick) that are multiples of period
@@ -690,7 +697,8 @@ class CompiledLoop:
                 if handover:
                     break
         finally:
-            self._hand_back(res.tick if res.code else tick)
+            if not self._handed:
+                self._hand_back(res.tick if res.code else tick)
         if handover and not res.code and not m.stop_requested:
             return self._python_from(tick, plant_steps)
         return tick, plant_steps
@@ -709,13 +717,25 @@ class CompiledLoop:
             rt.controller.z = {keys[k]: np.array([z[k]]) for k in list(arrays["order"])[:c.n_seen]}
         for g, _, _ in getattr(self, "_groups", ()):
             g.bind(m.net.links, [m.slot_links[m.cidx[name]] for name in g.names])
-        m.tick = tick
+        m.tick = m.result.ticks_done = tick
         before = m.result.plant_steps
-        m.advance(m.plan.stop)
+        try:
+            m.advance(m.plan.stop)
+        finally:
+            self.ticks_done = m.result.ticks_done
         return m.tick, plant_steps + m.result.plant_steps - before
+
+    def _sample_in_python(self, tick: int) -> None:
+        """A plant's output is not finite at tick: the Python loop has sent the messages of
+        the plants before it by then. Hand everything back and let the master sample the
+        tick itself — it sends those and fails with its own error at the plant."""
+        self._hand_back(tick)
+        for i in range(len(self.m.plants)):
+            self.m._sample(i, tick)
 
     def _hand_back(self, tick: int) -> None:
         """Outputs, controller values and link statistics back to the master and network."""
+        self._handed = True
         m = self.m
         for i, o in enumerate(self.outs):
             m.outputs[i] = o.copy()

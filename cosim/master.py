@@ -169,10 +169,12 @@ class Master:
             if self.use_kernel:
                 from .kernel import CompiledLoop
                 loop = CompiledLoop(self)
-                self.tick, res.plant_steps = loop.run(0, plan.stop // plan.step,
-                                                      plan.scenario.simulation.flush_rows, self.progress)
-                res.ticks_done = self.tick
-                if self.tick < plan.stop:
+                try:
+                    self.tick, res.plant_steps = loop.run(0, plan.stop // plan.step,
+                                                          plan.scenario.simulation.flush_rows, self.progress)
+                finally:
+                    res.ticks_done = loop.ticks_done
+                if res.ticks_done < plan.stop:
                     res.status = "interrupted"
             else:
                 self.advance(plan.stop)

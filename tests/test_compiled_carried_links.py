@@ -146,3 +146,21 @@ def test_scattering_and_controller_links_give_the_python_loops_bytes(tmp_path, s
         ctrls = set(runs[1].run["controllers"])
         c2c = [n for n in runs[1].run["links"] if {n.split("->")[0].split(".")[0], n.split("->")[1].split(".")[0]} <= ctrls]
         assert c2c and all(runs[1].run["links"][n]["delivered"] > 0 for n in c2c)
+
+
+RUNAWAY = """
+simulation = {{ stop_time = 20.0, step = 0.01, engine = "{engine}" }}
+plant = [{{ name = "p1", fmu = "pendulum", start = {{ q = 1.0 }} }},
+         {{ name = "runaway", fmu = "point_mass", parameters = {{ m = 1e-4 }}, start = {{ q = 1.0 }} }}]
+connection = [{{ from = "runaway.q", to = "runaway.tau" }}, {{ from = "p1.q", to = "p1.u", delay = {delay} }}]
+"""
+
+
+@pytest.mark.parametrize("delay", ["0.02", "0.0", '{{ model = "jitter", mean = 0.02, std = 0.01 }}'])
+def test_a_plant_that_overflows_after_another_sent_fails_alike(tmp_path, delay):
+    """q̈ = q/m overflows at t = 4.32 s in the second plant: the Python loop has sent the
+    first plant's message of that tick by then, and so must the compiled loop count it."""
+    py, cc = both_engines(tmp_path, RUNAWAY.replace("{delay}", delay))
+    assert_same(py, cc, status="failed")
+    assert cc.run["error"]["component"] == "runaway" and cc.run["ticks_done"] == 431
+    assert cc.run["links"]["p1.q->p1.u"]["sent"] == 433

@@ -94,6 +94,7 @@ def assert_same(py, cc, status="complete"):
     assert cc.run["engine"] == "compiled" and py.run["engine"] == "python"
     assert (py.out_dir / "results.parquet").read_bytes() == (cc.out_dir / "results.parquet").read_bytes()
     assert py.run["links"] == cc.run["links"]
+    assert py.run["ticks_done"] == cc.run["ticks_done"]           # what "simulated" reports
     # the Python loop steps the shipped laws as a batch, whose message also names the batch
     pe, ce = py.run["error"] or {}, cc.run["error"] or {}
     assert {k: v for k, v in pe.items() if k != "message"} == {k: v for k, v in ce.items() if k != "message"}
