@@ -10,7 +10,6 @@ import pathlib
 import pytest
 
 from cosim.run import run_scenario
-from scenario_tools import write
 from test_compiled_network import OSC, assert_same, both_engines
 
 MODELS = {
