@@ -222,64 +222,74 @@ def raw_zenoh(n: int, steps: int, rounds: int, router: int | None = None, reliab
 # raw CAN (python-can-remote)
 # ---------------------------------------------------------------------------------------
 
-def can_echo(url: str) -> None:
+def can_echo(url: str, n_down: str = "1", up: str = "8", fd: str = "0") -> None:
+    """Answer every `n_down` frames of ID 0x100 with frames of the lengths `up` (ID 0x200)."""
     import can
     from can_remote import RemoteBus
     bus = RemoteBus(url)
     try:
-        reply = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
+        replies = [can.Message(arbitration_id=0x200, data=bytes(int(L)), is_extended_id=False,
+                               is_fd=fd == "1", bitrate_switch=fd == "1") for L in up.split(",")]
+        want, got = int(n_down), 0
         while True:
             m = bus.recv(600)             # rounds of other variants may take minutes
             if m is None or m.arbitration_id == 0x7FF:
                 break
             if m.arbitration_id == 0x100:
-                reply.data = m.data
-                bus.send(reply)
+                got += 1
+                if got == want:
+                    got = 0
+                    for r in replies:
+                        bus.send(r)
     finally:
         bus.shutdown()
 
 
-def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None):
-    """n = 1: two clients of the stock server on one bus; n > 1: one bus per echo (paths)."""
+def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None,
+            frames: tuple[Sequence[int], Sequence[int]] = ((8,), (8,)), fd: bool = False,
+            relay: bool = False):
+    """n = 1: two clients of the server on one bus; n > 1: one bus per echo (paths). Per
+    round trip the frames of lengths frames[0] to each echo, frames[1] back from each
+    (default one classic frame each way through the stock server: the raw round trip)."""
     import can
     import select
     from can_remote import RemoteBus
     from cosim.carriers.can_server import CanRemoteServer
     single = "bench" if n == 1 else None
-    srv = CanRemoteServer(single_channel=single).start()
+    srv = CanRemoteServer(single_channel=single, relay=relay).start()
+    down, up = list(frames[0]), list(frames[1])
     urls = [f"{srv.url}/bench.{i}" for i in range(n)]
-    procs = [_child(["can-echo", u]) for u in urls]
+    procs = [_child(["can-echo", u, str(len(down)), ",".join(map(str, up)), "1" if fd else "0"])
+             for u in urls]
     buses = [RemoteBus(u) for u in urls]
     try:
         socks = {b.socket: b for b in buses}
-        msg = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+        msgs = [can.Message(arbitration_id=0x100, data=bytes(L), is_extended_id=False, is_fd=fd,
+                            bitrate_switch=fd) for L in down]
+
+        def exchange(timeout: float) -> bool:
+            for b in buses:
+                for m in msgs:
+                    b.send(m)
+            left = {sk: len(up) for sk in socks}
+            while left:
+                r, _, _ = select.select(list(left), [], [], timeout)
+                if not r:
+                    return False
+                for sk in r:
+                    if socks[sk].recv(0) is not None:
+                        left[sk] -= 1
+                        if not left[sk]:
+                            del left[sk]
+            return True
 
         def once():
-            for b in buses:
-                b.send(msg)
-            pend = set(socks)
-            while pend:
-                r, _, _ = select.select(list(pend), [], [], 5)
-                if not r:                 # a frame lost on the way (a loaded server): count it
-                    LOST[("can", n)] = LOST.get(("can", n), 0) + 1
-                    return
-                for sk in r:
-                    if socks[sk].recv(0) is not None:
-                        pend.discard(sk)
+            if not exchange(5):           # a frame lost on the way (a loaded server): count it
+                LOST[("can", n)] = LOST.get(("can", n), 0) + 1
         time.sleep(1.0)
         end = time.monotonic() + 30
-        while time.monotonic() < end:       # until every echo is connected
-            for b in buses:
-                b.send(msg)
-            got = 0
-            t1 = time.monotonic() + 0.5
-            while time.monotonic() < t1 and got < n:
-                r, _, _ = select.select(list(socks), [], [], 0.1)
-                for sk in r:
-                    if socks[sk].recv(0) is not None:
-                        got += 1
-            if got >= n:
-                break
+        while time.monotonic() < end and not exchange(0.5):     # until every echo is connected
+            pass
         time.sleep(0.3)
         for b in buses:                     # drain stray answers
             while b.recv(0.05) is not None:
@@ -298,6 +308,20 @@ def raw_can(n: int, steps: int, rounds: int, cpu: list | None = None):
         for b in buses:
             b.shutdown()
         srv.stop()
+
+
+def lockstep_frames(n: int, processes: int | None, options: dict) -> tuple[list[int], list[int]]:
+    """The lengths of the data frames one process of the lockstep exchanges per tick, down and
+    up (commit frames included), from the DBC the carrier generates for the largest group."""
+    from cosim import dbc as D
+    size = 1 if processes is None else max(len(r) for r in split(n, processes))
+    cs = D.ControllerSignals("g", 1, [1] * size, [(f"c{i}.u", 1) for i in range(size)])
+    db = D.generate([cs], fd=bool(options.get("fd")))
+    lengths = {True: [], False: []}
+    for m in db.messages:
+        if "__flags" not in m.name:
+            lengths[m.name.startswith(cs.down_commit)].append(m.length)
+    return lengths[True], lengths[False]
 
 
 # ---------------------------------------------------------------------------------------
@@ -469,6 +493,12 @@ def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[di
             fan = n if procs is None else procs           # the processes the library talks to
             if fan > 1:
                 gens["rawN"] = raw_fn(fan, steps, rounds, cpu=fan_cpu)
+            frames_cpu = []
+            if carrier == "can":              # the bare library moving the lockstep's frames
+                gens["rawF"] = raw_can(fan, steps, rounds, cpu=frames_cpu,
+                                       frames=lockstep_frames(n, procs, opts),
+                                       fd=bool(opts.get("fd")),
+                                       relay=opts.get("server_impl") == "relay")
             if groups:
                 gens["inproc"] = in_process(n, steps, rounds)
             res = interleave(gens)
@@ -487,6 +517,10 @@ def run(variants, ns, steps, rounds, groups: list[int] | None = None) -> list[di
                          "inproc": statistics.median(res["inproc"]) if "inproc" in res else None,
                          "server_cpu": s_cpu, "raw_cpu": raw1_cpu,
                          "fanout_cpu": statistics.median(fan_cpu) if fan_cpu else raw1_cpu,
+                         "raw_frames": statistics.median(res["rawF"]) if "rawF" in res else None,
+                         "frames_cpu": statistics.median(frames_cpu) if frames_cpu else None,
+                         "frames": [len(x) for x in lockstep_frames(n, procs, opts)]
+                         if carrier == "can" else None,
                          "raw_rtt": raw1, "raw_rtt_reliable": raw1r, "raw_fanout": rawn, "lockstep": lock, "target": target,
                          "c": (lock - 1.5 * raw1) / n, "c_vs_fanout": (lock - rawn) / n,
                          "met": lock <= target, "rounds": {k: v for k, v in res.items()}})
@@ -515,28 +549,43 @@ def table(rows) -> str:
 def group_table(rows) -> str:
     us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
     lines = ["| carrier | N | processes | raw round trip | raw fan-out to the processes | "
+             "raw: the same frames (down/up per process) | "
              "N steps in-process | **lockstep per step** | target 1.5·RTT + N·20 | met | "
-             "CPU: raw round trip | CPU: raw fan-out | CPU: lockstep step (orchestrator + "
-             "controllers + server) | CPU target 1.5·raw + N·20 | met in CPU |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|:-:|"]
+             "CPU: raw round trip | CPU: raw fan-out | CPU: raw, the same frames | "
+             "CPU: lockstep step (orchestrator + controllers + server) | CPU target 1.5·raw + N·20 | "
+             "met in CPU |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|---:|:-:|"]
     for r in rows:
         lock_cpu = _lock_cpu(r)
         cpu_target = 1.5 * r["raw_cpu"] + r["n"] * C_TARGET
         lines.append(f"| {r['carrier']} | {r['n']} | {r['processes'] or 'N'} | {us(r['raw_rtt'])} | "
-                     f"{us(r['raw_fanout'])} | {us(r['inproc'])} | **{us(r['lockstep'])}** | "
+                     f"{us(r['raw_fanout'])} | {_frames_cell(r)} | {us(r['inproc'])} | "
+                     f"**{us(r['lockstep'])}** | "
                      f"{us(r['target'])} | {'yes' if r['met'] else 'no'} | "
                      f"{us(r['raw_cpu'])} | {us(r['fanout_cpu'])} | "
+                     f"{us(r['frames_cpu']) if r.get('frames_cpu') else '–'} | "
                      f"{us(lock_cpu)} = {us(r['master_cpu'])} + {us(r['controller_cpu'] * r['n'])}"
                      f"{' + ' + us(r['server_cpu']) if r['server_cpu'] else ''} | "
                      f"{us(cpu_target)} | {'yes' if lock_cpu <= cpu_target else 'no'} |")
     lines.append("")
     lines.append("(µs. Raw fan-out: the bare library exchanging one message each way with as many "
-                 "echo processes as the lockstep has controller processes — 1 or 2. CPU: user + "
+                 "echo processes as the lockstep has controller processes — 1 or 2. Raw, the same "
+                 "frames (CAN): the bare python-can-remote clients exchanging, with as many echo "
+                 "processes through the same server (stock or relay), as many frames of the same "
+                 "lengths per step as the lockstep (down/up per process, commit frames included) — "
+                 "the library's own floor for that traffic. CPU: user + "
                  "system time per step (per round trip) of every process involved — the "
                  "orchestrator or raw sender with all its threads, the controller or echo "
                  "processes, and for CAN the python-can-remote server process; read from /proc in "
                  "clock ticks of 10 ms, so ± 10 µs per step at 1000 steps a round.)")
     return "\n".join(lines)
+
+
+def _frames_cell(r) -> str:
+    if not r.get("raw_frames"):
+        return "–"
+    down, up = r["frames"]
+    return f"{r['raw_frames'] * 1e6:.0f} ({down}/{up})"
 
 
 def _lock_cpu(r) -> float:
@@ -659,14 +708,25 @@ def write_docs(text: str, section: str = "## Lockstep exchange\n") -> None:
     path.write_text(doc, encoding="utf-8")
 
 
+def _use_cosim(root: str | None) -> None:
+    """Import cosim from `root` here and in every process started from here."""
+    if not root:
+        return
+    root = str(Path(root).resolve())
+    sys.path.insert(0, root)
+    os.environ["BENCH_COSIM"] = root
+    os.environ["PYTHONPATH"] = root + os.pathsep + os.environ.get("PYTHONPATH", "")
+
+
 def main(argv=None) -> int:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] in ("zenoh-echo", "can-echo", "zenoh-router"):
+        _use_cosim(os.environ.get("BENCH_COSIM"))
         if sys.argv[1] == "zenoh-echo":
             zenoh_echo(int(sys.argv[2]), int(sys.argv[3]), *sys.argv[4:6])
         elif sys.argv[1] == "zenoh-router":
             zenoh_router(int(sys.argv[2]))
         else:
-            can_echo(sys.argv[2])
+            can_echo(*sys.argv[2:6])
         return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--carriers", default=",".join(VARIANTS),
@@ -680,7 +740,10 @@ def main(argv=None) -> int:
     ap.add_argument("--write-docs", action="store_true", help="update docs/performance.md")
     ap.add_argument("--json", metavar="FILE", help="also write the rows (incl. every round) as JSON")
     ap.add_argument("--from-json", metavar="FILE", help="no measuring: the rows of an earlier --json")
+    ap.add_argument("--cosim", metavar="DIR", help="measure the cosim package of another "
+                    "checkout (e.g. an export of main: before/after with the same script)")
     a = ap.parse_args(argv)
+    _use_cosim(a.cosim)
     carriers = [c.strip() for c in a.carriers.split(",") if c.strip()]
     ns = [int(x) for x in a.n.split(",")]
     if a.from_json:
