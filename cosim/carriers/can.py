@@ -45,6 +45,8 @@ from ..auth import TAG_SIZE
 from ..errors import BadInput
 from ..protocol import MASTER_ID, Counters, Kind, Message
 from ..runtime import Delivery
+from .can_codec import FrameCodec
+from .can_wire import RemoteWire, WebsocketClosed, remote_head
 from .base import ControllerCarrier, MasterCarrier, PeerInfo, key_chunk, reject_unknown, release
 
 MAX_RESENDS = 3
@@ -129,16 +131,57 @@ class Corrupt(Exception):
     pass
 
 
+class Frame:
+    """A lockstep frame: its message's wire constants (`FrameSpec`) and a payload."""
+
+    __slots__ = ("spec", "data")
+
+    def __init__(self, spec: "FrameSpec", data: bytes):
+        self.spec, self.data = spec, data
+
+    arbitration_id = property(lambda self: self.spec.arbitration_id)
+    is_extended_id = property(lambda self: self.spec.is_extended_id)
+    is_fd = property(lambda self: self.spec.is_fd)
+    bitrate_switch = property(lambda self: self.spec.bitrate_switch)
+
+    def message(self) -> can.Message:
+        s = self.spec
+        return can.Message(arbitration_id=s.arbitration_id, is_extended_id=s.is_extended_id,
+                           is_fd=s.is_fd, bitrate_switch=s.bitrate_switch, data=self.data,
+                           check=False)
+
+
+class FrameSpec:
+    """What every frame of one DBC message shares on the wire."""
+
+    __slots__ = ("arbitration_id", "is_extended_id", "is_fd", "bitrate_switch", "remote_head")
+
+    def __init__(self, m, brs: bool):
+        self.arbitration_id, self.is_extended_id = m.frame_id, m.is_extended_frame
+        self.is_fd, self.bitrate_switch = m.is_fd, m.is_fd and brs
+        self.remote_head = remote_head(m.frame_id, m.is_extended_frame, m.is_fd,
+                                       m.is_fd and brs, m.length)
+
+
+# The commit header's raw values sit in front of the values in one source vector per
+# message: a signal's source is an index into (session, seq, flags, frames, crc, 0, *values).
+_H_SESSION, _H_SEQ, _H_FLAGS, _H_FRAMES, _H_CRC, _ZERO = range(6)
+_SRC0 = 6
+
+
 class _Dir:
-    """One direction of one controller's lockstep message: values ⇄ frames via the DBC."""
+    """One direction of one controller's lockstep message: values ⇄ frames via the DBC.
+
+    Each message's layout is compiled once into a FrameCodec and a list of source indices,
+    so a frame costs one struct pack or unpack (see cosim.carriers.can_codec)."""
 
     def __init__(self, db, cs: D.ControllerSignals, down: bool, brs: bool):
         self.down = down
         self.brs = brs
         self.commit = db.get_message_by_name(cs.down_commit if down else cs.up_commit)
         pre = self.commit.name
-        self.h_session, self.h_seq = f"{pre}_session", f"{pre}_seq"
-        self.h_flags, self.h_frames, self.h_crc = f"{pre}_flags", f"{pre}_frames", f"{pre}_crc"
+        header = {f"{pre}_session": _H_SESSION, f"{pre}_seq": _H_SEQ, f"{pre}_flags": _H_FLAGS,
+                  f"{pre}_frames": _H_FRAMES, f"{pre}_crc": _H_CRC}
         if down:
             names = [cs.time_signal] + [n for g in cs.input_signals() for n in g]
         else:
@@ -152,7 +195,6 @@ class _Dir:
                 flag_index[f"{cs.c}__p{j}"] = (j, 0)
                 flag_index[f"{cs.c}__a{j}"] = (j, 1)
         self.nslots = len(cs.slot_sizes) if down else 0
-        header = {self.h_session, self.h_seq, self.h_flags, self.h_frames, self.h_crc}
         data, masks = [], []
         for m in db.messages:
             if m is self.commit:
@@ -169,25 +211,42 @@ class _Dir:
         lost = [n for n in names if n not in covered]
         if lost:
             raise BadInput(f"CAN DBC: signals {lost[:5]} of controller {cs.name!r} are in no frame")
-        # per message: (name, value index | None, lo, hi) for encoding, fixed zeros elsewhere
-        self.plan = {}
-        for m in data + [self.commit]:
-            entries = []
-            for s in m.signals:
-                if s.name in header:
-                    continue
-                lo = hi = None
-                if not s.is_float and s.minimum is not None and s.maximum is not None:
-                    lo, hi = s.minimum, s.maximum
-                entries.append((s.name, index.get(s.name), lo, hi))
-            self.plan[m.frame_id, m.is_extended_frame] = entries
-        self.mask_plan = {(m.frame_id, m.is_extended_frame): [(s.name, flag_index.get(s.name))
-                                                               for s in m.signals] for m in masks}
+        # saturation of bounded integer signals (scaled encodings) before they are packed
+        self.clamps = [(index[s.name], s.minimum, s.maximum) for m in data + [self.commit]
+                       for s in m.signals if s.name in index and not s.is_float
+                       and s.minimum is not None and s.maximum is not None]
+
+        # signals of the frames that carry none of our values are sent as 0 (saturated)
+        self.consts: list[float] = []
+        bounded = {s.name: (s.minimum, s.maximum) for m in data + [self.commit] for s in m.signals
+                   if not s.is_float and s.minimum is not None and s.maximum is not None}
+
+        def source(name):
+            if name in header:
+                return header[name]
+            if name in index:
+                return _SRC0 + index[name]
+            if name in bounded:
+                lo, hi = bounded[name]
+                self.consts.append(lo if 0.0 < lo else hi if 0.0 > hi else 0.0)
+                return _SRC0 + self.nvals + len(self.consts) - 1
+            return _ZERO
+
+        def compiled(m):
+            codec = FrameCodec(m)
+            return FrameSpec(m, brs), codec, [source(n) for n in codec.names]
+        self.data_plan = [compiled(m) for m in data]
+        self.commit_plan = compiled(self.commit)
+        self.mask_plan = []
+        for m in masks:
+            spec, codec, _ = compiled(m)
+            self.mask_plan.append((spec, codec, [flag_index.get(n) for n in codec.names]))
         self.expected_all = [(m.frame_id, m.is_extended_frame) for m in data]
         self.expected_masks = [(m.frame_id, m.is_extended_frame) for m in masks]
         self.msg_by_key = {(m.frame_id, m.is_extended_frame): m for m in data + masks + [self.commit]}
         self.lengths = {k: m.length for k, m in self.msg_by_key.items()}
         self.commit_key = (self.commit.frame_id, self.commit.is_extended_frame)
+        self._keys = {False: self.expected_all, True: self.expected_all + self.expected_masks}
         self._buf: dict = {}
         self._count = 0
         self.auth = None                  # set: the commit's check is a truncated HMAC
@@ -203,42 +262,29 @@ class _Dir:
         return int.from_bytes(self.auth.tag(head + b"".join(payloads))[:2], "little")
 
     # -- sender ------------------------------------------------------------------------
-    def _values(self, m, values) -> dict:
-        d = {}
-        for name, i, lo, hi in self.plan[m.frame_id, m.is_extended_frame]:
-            v = 0.0 if i is None else float(values[i])
-            if lo is not None:
-                v = lo if v < lo else hi if v > hi else v
-            d[name] = v
-        return d
-
-    def _frame(self, m, payload: bytes) -> can.Message:
-        return can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
-                           is_fd=m.is_fd, bitrate_switch=m.is_fd and self.brs, data=payload,
-                           check=False)
-
-    def encode(self, session: int, seq: int, values, flags: list[tuple[bool, bool]] | None) -> list[can.Message]:
+    def encode(self, session: int, seq: int, values, flags: list[tuple[bool, bool]] | None) -> list[Frame]:
+        src = [0, 0, 0, 0, 0, 0.0]
+        src.extend(values.tolist() if isinstance(values, np.ndarray) else values)
+        src.extend(self.consts)
+        for i, lo, hi in self.clamps:
+            v = src[_SRC0 + i]
+            src[_SRC0 + i] = lo if v < lo else hi if v > hi else v
         frames, payloads = [], []
-        for m in self.data:
-            p = m.encode(self._values(m, values), scaling=True, padding=False, strict=False)
-            frames.append(self._frame(m, p))
+        for spec, codec, at in self.data_plan:
+            p = codec.encode([src[k] for k in at])
+            frames.append(Frame(spec, p))
             payloads.append(p)
         fl = 0
         if flags is not None:
             fl |= FLAG_MASK
-            for m in self.masks:
-                d = {}
-                for name, ja in self.mask_plan[m.frame_id, m.is_extended_frame]:
-                    d[name] = 0 if ja is None else int(flags[ja[0]][ja[1]])
-                p = m.encode(d, scaling=False, padding=False, strict=False)
-                frames.append(self._frame(m, p))
+            for spec, codec, at in self.mask_plan:
+                p = codec.encode([0 if ja is None else int(flags[ja[0]][ja[1]]) for ja in at])
+                frames.append(Frame(spec, p))
                 payloads.append(p)
-        head = self._values(self.commit, values)
-        head.update({self.h_session: session & 0xFFFF, self.h_seq: seq & 0xFFFF,
-                     self.h_flags: fl, self.h_frames: len(payloads),
-                     self.h_crc: self.check(session, seq, fl, payloads)})
-        frames.append(self._frame(self.commit, self.commit.encode(head, scaling=True, padding=False,
-                                                                  strict=False)))
+        src[_H_SESSION], src[_H_SEQ], src[_H_FLAGS] = session & 0xFFFF, seq & 0xFFFF, fl
+        src[_H_FRAMES], src[_H_CRC] = len(payloads), self.check(session, seq, fl, payloads)
+        spec, codec, at = self.commit_plan
+        frames.append(Frame(spec, codec.encode([src[k] for k in at])))
         return frames
 
     # -- receiver ----------------------------------------------------------------------
@@ -254,38 +300,36 @@ class _Dir:
         """(session, seq, values, flags | None) of a complete message; raises Corrupt."""
         buf, count = self._buf, self._count
         self._buf, self._count = {}, 0
+        spec, codec, at = self.commit_plan
         try:
-            head = self.commit.decode(bytes(data), decode_choices=False, scaling=True)
-        except Exception as exc:  # noqa: BLE001 - cantools decode errors
+            head = codec.decode(data)
+        except Exception as exc:  # noqa: BLE001 - a payload the layout does not decode
             raise Corrupt(f"commit frame: {exc}") from None
-        session, seq = int(head[self.h_session]), int(head[self.h_seq])
-        fl, nframes, crc = int(head[self.h_flags]), int(head[self.h_frames]), int(head[self.h_crc])
-        keys = self.expected_all + (self.expected_masks if fl & FLAG_MASK else [])
+        hv = [0] * _SRC0
+        for k, v in zip(at, head):
+            if k < _SRC0:
+                hv[k] = v
+        session, seq, fl, nframes, crc = (int(hv[k]) for k in range(_ZERO))
+        keys = self._keys[bool(fl & FLAG_MASK)]
         if count != nframes or len(keys) != nframes or any(k not in buf for k in keys):
             raise Corrupt(f"{count} data frames buffered, the commit announces {nframes}", session, seq)
         payloads = [buf[k] for k in keys]
         if self.check(session, seq, fl, payloads) != crc:
             raise Corrupt("CRC mismatch", session, seq)
-        values = [0.0] * self.nvals
-        for k, p in zip(keys, payloads):
-            m = self.msg_by_key[k]
-            if k in self.mask_plan:
-                continue
-            d = m.decode(p, decode_choices=False, scaling=True)
-            for name, i, _, _ in self.plan[k]:
-                if i is not None:
-                    values[i] = d[name]
-        for name, i, _, _ in self.plan[self.commit_key]:
-            if i is not None:
-                values[i] = head[name]
+        out = [0.0] * (_SRC0 + self.nvals + len(self.consts))
+        for (_, codec_k, at_k), p in zip(self.data_plan, payloads):
+            for k, v in zip(at_k, codec_k.decode(p)):
+                out[k] = v
+        for k, v in zip(at, head):
+            out[k] = v
+        values = out[_SRC0:_SRC0 + self.nvals]
         flags = None
         if fl & FLAG_MASK:
             flags = [[True, True] for _ in range(self.nslots)]
-            for k in self.expected_masks:
-                d = self.msg_by_key[k].decode(buf[k], decode_choices=False, scaling=False)
-                for name, ja in self.mask_plan[k]:
+            for (_, codec_k, at_k), p in zip(self.mask_plan, payloads[len(self.data_plan):]):
+                for ja, v in zip(at_k, codec_k.decode(p)):
                     if ja is not None:
-                        flags[ja[0]][ja[1]] = bool(d[name])
+                        flags[ja[0]][ja[1]] = bool(v)
         return session, seq, values, flags
 
 
@@ -403,7 +447,13 @@ def open_bus(options: CanOptions, url_path: str | None, server_url: str | None, 
 
 
 def _send(bus, frames) -> None:
+    wire = _wire_of(bus)
+    if wire is not None:
+        wire.send(frames)
+        return
     for f in frames:
+        if isinstance(f, Frame):
+            f = f.message()
         for attempt in range(200):
             try:
                 bus.send(f)
@@ -412,6 +462,17 @@ def _send(bus, frames) -> None:
                 if getattr(exc, "error_code", None) not in (errno.ENOBUFS, None) or attempt == 199:
                     raise
                 time.sleep(0.001)
+
+
+def _wire_of(bus) -> RemoteWire | None:
+    """The batched wire of a python-can-remote bus, made once (None for other buses)."""
+    try:
+        return bus.__dict__["_cosim_wire"]
+    except KeyError:
+        w = bus.__dict__["_cosim_wire"] = RemoteWire(bus) if RemoteWire.usable(bus) else None
+        return w
+    except AttributeError:                    # a bus without a __dict__: python-can's own calls
+        return None
 
 
 def _decode_commit(asm, key, f, counters, bus, nack_id: int, nacks: int):
@@ -473,6 +534,9 @@ class _Rx:
             self._by_fd[fd] = bus
 
     def _drain(self, bus, first_timeout: float) -> int:
+        wire = _wire_of(bus)
+        if wire is not None:
+            return self._drain_wire(wire, first_timeout)
         n = 0
         timeout = first_timeout
         while True:
@@ -490,6 +554,18 @@ class _Rx:
             timeout = 0.0
             if n > 10000:
                 return n
+
+    def _drain_wire(self, wire: RemoteWire, timeout: float) -> int:
+        try:
+            frames = wire.recv(timeout)
+        except WebsocketClosed as exc:
+            raise ConnectionError(f"CAN server connection closed: {exc}") from None
+        except Exception:  # noqa: BLE001 - the server's error event, a broken socket
+            self.counters.bump("bus_error")
+            return 0
+        for f in frames:
+            self.handle(f)
+        return len(frames)
 
     def pump(self, timeout: float) -> int:
         if len(self.buses) == 1:

@@ -133,6 +133,8 @@ class _RelayConn:
                 log.warning("relay: closing client on bus %s: %s", self.channel, exc.reason)
                 self.write(_ws_frame(0x8, exc.code.to_bytes(2, "big") + exc.reason.encode()[:120]))
                 self.relay.drop(self, flush=True)
+            finally:
+                self.relay.flush()
 
     def _handshake(self) -> None:
         end = self.buf.find(b"\r\n\r\n")
@@ -303,6 +305,7 @@ class Relay:
         self.lsock.setblocking(False)
         self.sel.register(self.lsock, selectors.EVENT_READ, None)
         self.channels: dict[str, list[_RelayConn]] = {}
+        self._pending: dict[_RelayConn, list[bytes]] = {}
         self._stop = False
         self._stopped = threading.Event()
         self._stopped.set()
@@ -315,9 +318,21 @@ class Relay:
         self.channels.setdefault(c.channel, []).append(c)
 
     def forward(self, src: _RelayConn, frame: bytes) -> None:
+        """Queue `frame` for the other clients of src's bus; `flush` writes the queues."""
         for c in self.channels.get(src.channel, ()):
             if c is not src:
-                c.write(frame)
+                q = self._pending.get(c)
+                if q is None:
+                    self._pending[c] = [frame]
+                else:
+                    q.append(frame)
+
+    def flush(self) -> None:
+        """Write what `forward` queued while one read was parsed: the frames a client sent
+        back to back leave in one send per receiver (one wake-up of it, not one a frame)."""
+        pending, self._pending = self._pending, {}
+        for c, frames in pending.items():
+            c.write(b"".join(frames))
 
     def want_write(self, c: _RelayConn, on: bool) -> None:
         import selectors
