@@ -8,11 +8,11 @@ message's layout once:
 * every signal little-endian, byte-aligned and 8, 16, 32 or 64 bits wide (what
   `cosim.dbc.generate` lays out for float64, float32 and 8/16/32/64-bit scaled values and
   the commit header): one precompiled `struct.Struct`, unused bytes as pad bytes;
-* little-endian integer signals of any width and position (the 1-bit slot flags, scaled
-  values of other widths): the payload as one little-endian integer, a shift and a mask
-  per signal;
-* anything else a user DBC may hold (big-endian signals, floats off byte boundaries,
-  multiplexing, value tables): cantools, as before.
+* little-endian signals of any width and position (the 1-bit slot flags, scaled values of
+  other widths, float32/float64 beside them): the payload as one little-endian integer, a
+  shift and a mask per signal;
+* anything else a user DBC may hold (big-endian signals, multiplexing, value tables):
+  cantools, as before.
 
 Physical ⇄ raw goes through the signal's own cantools conversion object, so rounding and
 scaling are exactly cantools' (`tests/test_can_codec.py` compares both ways, every kind
@@ -28,6 +28,8 @@ from cantools.database.conversion import IdentityConversion
 
 _INT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}
 _FLOAT_CODES = {32: "f", 64: "d"}
+# a float's bits as an unsigned integer and back: (float struct, integer struct)
+_FLOAT_BITS = {32: (struct.Struct("<f"), struct.Struct("<I")), 64: (struct.Struct("<d"), struct.Struct("<Q"))}
 
 
 class FrameCodec:
@@ -50,10 +52,10 @@ class FrameCodec:
             self.kind = "cantools"
         elif (fmt := _struct_format(signals, message.length)) is not None:
             self.kind, self._struct = "struct", struct.Struct(fmt)
-        elif all(not s.is_float for s in signals):
+        elif all(not s.is_float or s.length in _FLOAT_CODES for s in signals):
             self.kind = "bits"
-            self._bits = [(s.start, (1 << s.length) - 1, s.length if s.is_signed else 0)
-                          for s in signals]
+            self._bits = [(s.start, (1 << s.length) - 1, s.length if s.is_signed else 0,
+                           _FLOAT_BITS[s.length] if s.is_float else None) for s in signals]
         else:
             self.kind = "cantools"
 
@@ -75,8 +77,10 @@ class FrameCodec:
             return self._struct.pack(*self._raw(values))
         if self._bits is not None:
             word = 0
-            for raw, (start, mask, signed) in zip(self._raw(values), self._bits):
-                if signed and raw < 0:
+            for raw, (start, mask, signed, fl) in zip(self._raw(values), self._bits):
+                if fl is not None:
+                    raw = fl[1].unpack(fl[0].pack(raw))[0]
+                elif signed and raw < 0:
                     raw += 1 << signed
                 if not 0 <= raw <= mask:
                     raise ValueError(f"{raw} does not fit its {mask.bit_length()}-bit signal")
@@ -92,9 +96,11 @@ class FrameCodec:
         if self._bits is not None:
             word = int.from_bytes(data, "little")
             raws = []
-            for start, mask, signed in self._bits:
+            for start, mask, signed, fl in self._bits:
                 raw = (word >> start) & mask
-                if signed and raw >> (signed - 1):
+                if fl is not None:
+                    raw = fl[0].unpack(fl[1].pack(raw))[0]
+                elif signed and raw >> (signed - 1):
                     raw -= 1 << signed
                 raws.append(raw)
             return self._physical(raws)

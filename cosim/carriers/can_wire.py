@@ -113,25 +113,26 @@ class RemoteWire:
     # -- receive ---------------------------------------------------------------------------
     def recv(self, timeout: float) -> list:
         """The frames that arrived within `timeout` s (all that are there once one is).
-        Raises WebsocketClosed when the server closed, RemoteError on its error event."""
+        Raises RemoteError for the server's error event and WebsocketClosed once it closed,
+        each when no frame that came before it is left to return."""
         out: list = []
-        if self._fault is not None:
-            fault, self._fault = self._fault, (self._fault if isinstance(self._fault, WebsocketClosed)
-                                               else None)
-            raise fault
         self._parse(out)
-        if out or self._fault is not None:
-            return out
-        if not select.select([self.sock], [], [], timeout)[0]:
-            return out
-        while True:
-            data = self.sock.recv(1 << 16)
-            if not data:
-                raise WebsocketClosed(1006, "Socket closed unexpectedly")
-            self._in += data
-            self._parse(out)
-            if out or self._fault is not None or not select.select([self.sock], [], [], 0)[0]:
-                return out
+        if not out and self._fault is None and select.select([self.sock], [], [], timeout)[0]:
+            while True:
+                data = self.sock.recv(1 << 16)
+                if not data:
+                    self._fault = WebsocketClosed(1006, "Socket closed unexpectedly")
+                    break
+                self._in += data
+                self._parse(out)
+                if out or self._fault is not None or not select.select([self.sock], [], [], 0)[0]:
+                    break
+        if not out and self._fault is not None:
+            fault = self._fault
+            if not isinstance(fault, WebsocketClosed):
+                self._fault = None                   # an error event is reported once
+            raise fault
+        return out
 
     def _parse(self, out: list) -> None:
         buf = self._in
