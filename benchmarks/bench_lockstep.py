@@ -8,6 +8,10 @@ Side by side in one run, for each carrier (Zenoh; CAN through python-can-remote)
                     server serving one virtual bus) — the "one raw round trip"
   raw fan-out N     the bare library with N echo processes: N messages out, N back
                     (what the machine itself costs per extra process)
+  raw, same frames  CAN: the bare python-can-remote clients exchanging as many frames of
+                    the same lengths per step as the lockstep does (per process, down and
+                    up, commit frames included), through the same server (stock or relay),
+                    with as many echo processes — the library's own floor for the traffic
   lockstep N        cosim's RemoteHost with N `cosim controller` processes hosting the
                     Echo plug-in: per step, submit to all, collect all (cosim's protocol:
                     session, sequence numbers, checks, runtime, DBC frames for CAN)
@@ -26,6 +30,10 @@ every round times `--steps` steps after a warm-up.
     python benchmarks/bench_lockstep.py [--carriers zenoh,zenoh-auth,zenoh-router,zenoh-router-auth,
                                                     can,can-fd,can-relay,can-relay-fd]
                                         [--n 1,4,16] [--steps 1000] [--rounds 3] [--write-docs]
+                                        [--groups each,1,2] [--json F] [--cosim DIR]
+
+`--cosim DIR` measures the cosim package of another checkout (an export of main, say) with
+this script, so before and after are the same measurement.
 
 CAN variants: classic 8-byte or FD frames, through python-can-remote's RemoteServer
 (default) or the lean relay (`network.can.server_impl = "relay"`, same clients and wire

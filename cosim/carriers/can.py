@@ -1,4 +1,4 @@
-"""CAN carrier: the lockstep messages as CAN frames laid out by a DBC (cantools).
+"""CAN carrier: the lockstep messages as CAN frames laid out by a DBC.
 
 Buses (``network.can.interface``):
 
@@ -21,6 +21,10 @@ counted and answered with a NACK frame, upon which the sender repeats its messag
 segmented in classic 8-byte frames on 29-bit IDs ``0x1E000000 | channel << 16 | node``,
 node = CRC-16 of the controller name. Frames with an ID the run does not use, error
 frames, and frames of a known ID with the wrong length are counted, never delivered.
+
+Per frame the hot path is cosim's own: payloads packed by a codec compiled from the DBC
+(`can_codec`; cantools reads, writes and checks the DBC), and on python-can-remote buses
+a tick's frames written in one websocket write and read in one (`can_wire`).
 """
 
 from __future__ import annotations
