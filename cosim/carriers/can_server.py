@@ -37,6 +37,7 @@ from can_remote.server import RemoteServer, RemoteServerProtocol
 from can_remote.websocket import WebSocket, get_accept_key
 
 from ..errors import RunFailure
+from .can_wire import frame_length, unmask
 from ..supervise import parent_alive, set_parent_death_signal, spawn, stop_process
 
 log = logging.getLogger(__name__)
@@ -176,15 +177,10 @@ class _RelayConn:
                 raise _Close(1002, f"unknown opcode {op:#x}")
             if not b2 & 0x80:
                 raise _Close(1002, "an unmasked frame from a client")
-            n, pos = b2 & 0x7F, 2
-            if n == 126:
-                if len(buf) < 4:
-                    return
-                n, pos = int.from_bytes(buf[2:4], "big"), 4
-            elif n == 127:
-                if len(buf) < 10:
-                    return
-                n, pos = int.from_bytes(buf[2:10], "big"), 10
+            length = frame_length(buf)
+            if length is None:
+                return
+            n, pos = length
             if op in _CONTROL_OPS and (n > 125 or not fin):
                 raise _Close(1002, "a control frame longer than 125 bytes or fragmented")
             if n > MAX_FRAME:                   # refused before any of it is buffered
@@ -192,10 +188,7 @@ class _RelayConn:
             need = pos + 4 + n
             if len(buf) < need:
                 return
-            mask = bytes(buf[pos:pos + 4])
-            k = (mask * (n // 4 + 1))[:n]
-            payload = (int.from_bytes(buf[pos + 4:need], "little")
-                       ^ int.from_bytes(k, "little")).to_bytes(n, "little")
+            payload = unmask(buf[pos + 4:need], bytes(buf[pos:pos + 4]))
             del buf[:need]
             if op in _CONTROL_OPS:
                 self._control(op, payload)

@@ -46,6 +46,24 @@ def _message_head(m) -> bytes:
         if not m.is_error_frame and not m.is_remote_frame else None
 
 
+def frame_length(buf) -> tuple[int, int] | None:
+    """(payload length, offset of the mask or payload) of the websocket frame `buf` starts
+    with (RFC 6455 §5.2), or None while its length field is incomplete."""
+    n = buf[1] & 0x7F
+    if n == 126:
+        return (int.from_bytes(buf[2:4], "big"), 4) if len(buf) >= 4 else None
+    if n == 127:
+        return (int.from_bytes(buf[2:10], "big"), 10) if len(buf) >= 10 else None
+    return n, 2
+
+
+def unmask(data, mask: bytes) -> bytes:
+    """`data` XOR the repeated 4-byte `mask` (one integer operation, not a byte loop)."""
+    n = len(data)
+    k = (mask * (n // 4 + 1))[:n]
+    return (int.from_bytes(data, "big") ^ int.from_bytes(k, "big")).to_bytes(n, "big")
+
+
 def _masked(opcode: int, payload: bytes) -> bytes:
     """One client→server websocket frame (RFC 6455 §5.2: FIN, masked)."""
     n = len(payload)
@@ -56,9 +74,7 @@ def _masked(opcode: int, payload: bytes) -> bytes:
     else:
         head = bytes((0x80 | opcode, 0x80 | 127)) + n.to_bytes(8, "big")
     mask = _getrandbits(32).to_bytes(4, "big")
-    keystream = (mask * (n // 4 + 1))[:n]
-    body = (int.from_bytes(payload, "big") ^ int.from_bytes(keystream, "big")).to_bytes(n, "big")
-    return head + mask + body
+    return head + mask + unmask(payload, mask)
 
 
 class RxFrame:
@@ -137,25 +153,15 @@ class RemoteWire:
     def _parse(self, out: list) -> None:
         buf = self._in
         while len(buf) >= 2 and self._fault is None:
-            b1, b2 = buf[0], buf[1]
-            n, pos = b2 & 0x7F, 2
-            if n == 126:
-                if len(buf) < 4:
-                    return
-                n, pos = int.from_bytes(buf[2:4], "big"), 4
-            elif n == 127:
-                if len(buf) < 10:
-                    return
-                n, pos = int.from_bytes(buf[2:10], "big"), 10
-            masked = b2 & 0x80
+            length = frame_length(buf)
+            if length is None:
+                return
+            (n, pos), b1, masked = length, buf[0], buf[1] & 0x80
             end = pos + (4 if masked else 0) + n
             if len(buf) < end:
                 return
             if masked:                               # servers do not mask; accept it anyway
-                mask = bytes(buf[pos:pos + 4])
-                k = (mask * (n // 4 + 1))[:n]
-                payload = (int.from_bytes(buf[pos + 4:end], "big")
-                           ^ int.from_bytes(k, "big")).to_bytes(n, "big")
+                payload = unmask(buf[pos + 4:end], bytes(buf[pos:pos + 4]))
             else:
                 payload = bytes(buf[pos:end])
             del buf[:end]
