@@ -600,6 +600,45 @@ def _lock_cpu(r) -> float:
     return r["master_cpu"] + r["controller_cpu"] * r["n"] + r.get("server_cpu", 0.0)
 
 
+def verdict(r) -> str:
+    """Target met, or the bare library's own floor for the same traffic (CAN: the same
+    frames through the same server; Zenoh: the fan-out to the same processes) measured in
+    the same run, or cosim's own share of the miss."""
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    if r["met"]:
+        return "met"
+    floor, what = (r["raw_frames"], "same frames") if r.get("raw_frames") else \
+        (r["raw_fanout"], "fan-out")
+    floor_cpu = r.get("frames_cpu") or r["fanout_cpu"]
+    cpu_target = 1.5 * r["raw_cpu"] + r["n"] * C_TARGET
+    above = f"lockstep {us(r['lockstep'] - floor)} above it"
+    if floor > r["target"]:
+        return f"floor: bare {what} {us(floor)} > {us(r['target'])}; {above}"
+    if floor_cpu > cpu_target:
+        return f"floor in CPU: bare {what} {us(floor_cpu)} > {us(cpu_target)}; {above}"
+    return f"miss: {above}"
+
+
+def compare_table(rows, before) -> str:
+    """This checkout's rows against `before` (the same variants measured on another)."""
+    us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
+    old = {(r["carrier"], r["n"], r["processes"]): r for r in before}
+    lines = ["| carrier | N | processes | frames down/up per process | target 1.5·RTT + N·20 | "
+             "raw: the same frames (CAN) or fan-out (Zenoh), wall / CPU | "
+             "lockstep before, wall / CPU | **lockstep after**, wall / CPU | verdict (after) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        b = old.get((r["carrier"], r["n"], r["processes"]))
+        frames = "/".join(map(str, r["frames"])) if r.get("frames") else "1/1"
+        floor = (r.get("raw_frames"), r.get("frames_cpu")) if r.get("raw_frames") else \
+            (r["raw_fanout"], r["fanout_cpu"])
+        lines.append(f"| {r['carrier']} | {r['n']} | {r['processes'] or 'N'} | {frames} | "
+                     f"{us(r['target'])} | {us(floor[0])} / {us(floor[1])} | "
+                     + (f"{us(b['lockstep'])} / {us(_lock_cpu(b))} | " if b else "– | ")
+                     + f"**{us(r['lockstep'])}** / {us(_lock_cpu(r))} | {verdict(r)} |")
+    return "\n".join(lines)
+
+
 def group_analysis(rows) -> str:
     """What the grouped table shows, computed from its rows."""
     us = lambda x: f"{x * 1e6:.0f}"                   # noqa: E731
@@ -748,6 +787,8 @@ def main(argv=None) -> int:
     ap.add_argument("--write-docs", action="store_true", help="update docs/performance.md")
     ap.add_argument("--json", metavar="FILE", help="also write the rows (incl. every round) as JSON")
     ap.add_argument("--from-json", metavar="FILE", help="no measuring: the rows of an earlier --json")
+    ap.add_argument("--before", metavar="FILE", help="also print a table of the rows against "
+                    "those of an earlier --json (e.g. measured with --cosim on main)")
     ap.add_argument("--cosim", metavar="DIR", help="measure the cosim package of another "
                     "checkout (e.g. an export of main: before/after with the same script)")
     a = ap.parse_args(argv)
@@ -766,6 +807,9 @@ def main(argv=None) -> int:
     grouped = any(r.get("inproc") is not None for r in rows)
     t = group_table(rows) if grouped else table(rows)
     print(t)
+    if a.before:
+        print()
+        print(compare_table(rows, json.loads(Path(a.before).read_text())))
     if LOST:
         print("raw round trips lost (2 s without an answer): "
               + ", ".join(f"CAN fan-out to {k[1]}: {v}" if k[0] == "can" else
