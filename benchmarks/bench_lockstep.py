@@ -611,7 +611,8 @@ def verdict(r) -> str:
         (r["raw_fanout"], "fan-out")
     floor_cpu = r.get("frames_cpu") or r["fanout_cpu"]
     cpu_target = 1.5 * r["raw_cpu"] + r["n"] * C_TARGET
-    above = f"lockstep {us(r['lockstep'] - floor)} above it"
+    d = r["lockstep"] - floor
+    above = f"lockstep {us(abs(d))} {'above' if d > 0 else 'below'} it"
     if floor > r["target"]:
         return f"floor: bare {what} {us(floor)} > {us(r['target'])}; {above}"
     if floor_cpu > cpu_target:
