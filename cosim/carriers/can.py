@@ -243,8 +243,8 @@ class _Dir:
         self.commit_plan = compiled(self.commit)
         self.mask_plan = []
         for m in masks:
-            spec, codec, _ = compiled(m)
-            self.mask_plan.append((spec, codec, [flag_index.get(n) for n in codec.names]))
+            codec = FrameCodec(m)
+            self.mask_plan.append((FrameSpec(m, brs), codec, [flag_index.get(n) for n in codec.names]))
         self.expected_all = [(m.frame_id, m.is_extended_frame) for m in data]
         self.expected_masks = [(m.frame_id, m.is_extended_frame) for m in masks]
         self.msg_by_key = {(m.frame_id, m.is_extended_frame): m for m in data + masks + [self.commit]}
