@@ -1,13 +1,16 @@
 /* The compiled stepping loop of the master (cosim.kernel).
  *
- * It runs stretches of ticks in which plants, constant-delay links and the shipped
- * coupling laws take part: Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
+ * It runs stretches of ticks of plants, constant-delay links and the shipped coupling
+ * laws, calling back into Python for the controllers and links it does not carry itself
+ * (py_step, py_net): Jacobi stepping of FMI 2 / FMI 3 Co-Simulation FMUs through
  * their raw function pointers, ring-buffer delays, hold-last-value inputs, the laws of
  * cosim/controllers (kuramoto, output_sync, nonlinear_sync with a static χ,
- * spring_damper) and the recorder's rows. It does exactly what cosim/master.py does for
- * such a stretch, in the same order and with the same floating-point operations (built
- * with -ffp-contract=off, neighbour sums in slot order from 0.0), so the two give
- * identical bytes; Python keeps everything else.
+ * spring_damper) and the recorder's rows. Links with loss or a random or time-varying
+ * delay are "scheduled" (LINK_SCHED): their schedule does not depend on the values, so
+ * cosim/kernel_links.py draws it per chunk in Python and C moves the values by it. It
+ * does exactly what cosim/master.py does for such a stretch, in the same order and with
+ * the same floating-point operations (built with -ffp-contract=off, neighbour sums in
+ * slot order from 0.0), so the two give identical bytes; Python keeps everything else.
  */
 #include <math.h>
 #include <stdbool.h>
@@ -46,8 +49,30 @@ typedef struct {
     long long slots;       /* delay / step (0: no delay) */
     double *held;          /* n: what the receiver holds (hold-last) */
     int has_held;          /* 0 before the first arrival under initial history "none" */
+    int mode;              /* LINK_RING, LINK_SCHED (sched_send) or LINK_NET (py_net) */
     long long sent, delivered;   /* messages in this stretch (the network's statistics) */
+    /* LINK_SCHED: per chunk, whether each message is dropped and which arrivals happen at which
+     * step (cosim/kernel_links.py); the values in flight are kept by message number */
+    double *store;         /* cap * n: message i at i % cap */
+    long long cap;
+    long long msg;         /* messages sent on the link so far (the next one's number) */
+    const signed char *drop;   /* per message of the chunk, from message number drop0 */
+    long long drop0;
+    const long long *ev;   /* n_ev arrivals, in order: key 2·step + phase (0: the delivery
+                            * before the controllers, 1: right after this link sends),
+                            * the message held after it, messages, Σ delay, max delay */
+    long long n_ev, ev_at;
+    long long dropped, delay_sum, delay_max;   /* of this stretch, in ticks */
+    /* a switching schedule (any mode): active at step s is act[s - act0]; NULL: always */
+    const signed char *act;
+    long long act0;
 } KLink;
+
+/* LINK_NET: a link on a shared medium or a node, with a send trigger, loss or a random or
+ * time-varying delay. Python's network carries its messages from inside the loop: py_net
+ * is called twice per tick, where master.py sends and delivers, and writes what the
+ * receiver holds into held / has_held (and a plant's inputs itself). */
+enum { LINK_RING = 0, LINK_SCHED = 1, LINK_NET = 2 };
 
 enum { LAW_KURAMOTO = 1, LAW_OUTPUT_SYNC = 2, LAW_NONLINEAR = 3, LAW_SPRING_DAMPER = 4,
        LAW_SPRING_CHI = 5,       /* nonlinear_sync with the dynamic spring-damper χ */
@@ -88,6 +113,12 @@ enum { K_OK = 0, K_FMU_ERROR = 1, K_NAN = 2, K_TERMINATE = 3, K_CTRL_NAN = 4, K_
 /* Steps every LAW_PYTHON controller due at the tick (their outputs into KCtrl.out);
  * nonzero: it failed, and Python holds the error. */
 typedef int (*py_step_f)(long long tick);
+/* phase 0: after the plants were sampled (their messages, then the first delivery);
+ * phase 1: after the controllers (their messages, the second delivery, plant inputs).
+ * Each runs before the ring links' work of its phase, so that a failure in it finds them
+ * as the Python master would have left them but for the messages it sent before (which
+ * kernel.py counts). */
+typedef int (*py_net_f)(long long tick, int phase);
 
 typedef struct {
     int code;
@@ -111,6 +142,7 @@ typedef struct {
     double *rec;           /* rec_cap rows of 1 + ncol */
     long long rec_cap;
     void *py_step;         /* py_step_f, or NULL without LAW_PYTHON controllers */
+    void *py_net;          /* py_net_f, or NULL without LINK_NET links (and media, nodes) */
 } KModel;
 
 /* sizeof and offsetof of every structure shared with ctypes, for kernel.py to compare */
@@ -121,8 +153,10 @@ long long cosim_kernel_layout(long long *out, int cap) {
         F(KPlant, set), F(KPlant, n_out), F(KPlant, out_vr), F(KPlant, out), F(KPlant, period),
         sizeof(KLink), F(KLink, src_kind), F(KLink, src), F(KLink, dst_kind), F(KLink, dst),
         F(KLink, n), F(KLink, src_pos), F(KLink, dst_vr), F(KLink, delay), F(KLink, ring),
-        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, sent),
-        F(KLink, delivered),
+        F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, mode),
+        F(KLink, sent), F(KLink, delivered), F(KLink, store), F(KLink, cap), F(KLink, msg),
+        F(KLink, drop), F(KLink, drop0), F(KLink, ev), F(KLink, n_ev), F(KLink, ev_at),
+        F(KLink, dropped), F(KLink, delay_sum), F(KLink, delay_max), F(KLink, act), F(KLink, act0),
         sizeof(KCtrl), F(KCtrl, law), F(KCtrl, period), F(KCtrl, d), F(KCtrl, y_link),
         F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
         F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
@@ -135,7 +169,7 @@ long long cosim_kernel_layout(long long *out, int cap) {
         sizeof(KModel), F(KModel, P), F(KModel, np), F(KModel, L), F(KModel, nl), F(KModel, C),
         F(KModel, nc), F(KModel, step), F(KModel, t0), F(KModel, tick_s), F(KModel, record_every),
         F(KModel, ncol), F(KModel, col_kind), F(KModel, col_src), F(KModel, col_pos),
-        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step),
+        F(KModel, rec), F(KModel, rec_cap), F(KModel, py_step), F(KModel, py_net),
     };
     int n = (int)(sizeof v / sizeof v[0]);
     for (int i = 0; i < n && i < cap; i++) out[i] = v[i];
@@ -172,8 +206,38 @@ static int arrive(KModel *m, KLink *q, const double *msg) {
     return 0;
 }
 
+/* A scheduled link's arrival with this key, if it is the next one: the receiver holds the
+ * last message the network would pop (FIFO, or (due, seq) order) and counts them all. */
+static int sched_deliver(KModel *m, KLink *q, long long key) {
+    if (q->ev_at >= q->n_ev || q->ev[5 * q->ev_at] != key) return 0;
+    const long long *e = q->ev + 5 * q->ev_at++;
+    q->delivered += e[2] - 1;             /* arrive counts the one held */
+    q->delay_sum += e[3];
+    if (e[4] > q->delay_max) q->delay_max = e[4];
+    return arrive(m, q, q->store + (size_t)((e[1] % q->cap) * q->n));
+}
+
+/* A scheduled link sends message number msg at step s: dropped, or kept until it arrives;
+ * then what arrives right after a send at s (a plant's link: all of its arrivals at s). */
+static int sched_send(KModel *m, KLink *q, long long s, const double *src) {
+    long long i = q->msg++;
+    q->sent++;
+    if (q->drop[i - q->drop0]) q->dropped++;
+    else {
+        double *dst = q->store + (size_t)((i % q->cap) * q->n);
+        for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
+    }
+    return sched_deliver(m, q, 2 * s + 1);
+}
+
+/* Whether a controller takes a neighbour slot at step s: delivered and active. */
+static int slot_on(const KLink *q, long long s) {
+    return q->has_held && (q->act == NULL || q->act[s - q->act0]);
+}
+
 /* At send step s, the message sent D steps ago on a delayed link arrives. */
 static int link_deliver(KModel *m, KLink *q, long long s) {
+    if (q->mode == LINK_SCHED) return sched_deliver(m, q, 2 * s);
     if (q->slots == 0) return 0;
     long long i = s % q->slots;
     if (!q->full[i]) return 0;
@@ -184,6 +248,7 @@ static int link_deliver(KModel *m, KLink *q, long long s) {
 /* The sender's current value leaves at send step s: at once without delay, else into the
  * slot s % D that link_deliver emptied at this step. */
 static int link_send(KModel *m, KLink *q, long long s, const double *src) {
+    if (q->mode == LINK_SCHED) return sched_send(m, q, s, src);
     double msg[64];
     double *dst = q->slots == 0 ? msg : q->ring + (size_t)((s % q->slots) * q->n);
     for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
@@ -228,11 +293,11 @@ static double gain_at(const KCtrl *c, double t) {
 
 /* nonlinear_sync's spring-damper χ, scalar outputs: u = Σ w (K z + B' e), then the
  * storage Vc = Σ w ½ K z² of every edge seen, then z += h e */
-static void spring_chi_step(KCtrl *c, const KLink *L) {
+static void spring_chi_step(KCtrl *c, const KLink *L, long long s) {
     double y = L[c->y_link].held[0], u = 0.0, vc = 0.0;
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (!q->has_held) continue;
+        if (!slot_on(q, s)) continue;
         if (!c->seen[k]) { c->seen[k] = 1; c->order[c->n_seen++] = k; }
         u += c->nbr_w[k] * (c->K * c->z[k] + c->B * (q->held[0] - y));
     }
@@ -242,7 +307,7 @@ static void spring_chi_step(KCtrl *c, const KLink *L) {
     }
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (q->has_held) c->z[k] += c->h * (q->held[0] - y);
+        if (slot_on(q, s)) c->z[k] += c->h * (q->held[0] - y);
     }
     c->out[0] = u;
     c->out[1] = vc;
@@ -250,13 +315,13 @@ static void spring_chi_step(KCtrl *c, const KLink *L) {
 
 /* delayed_tracking of a point mass, y = [q, q̇]: τ̄ = K Σ w (r_j − r), r = q̇ + λ q, and the
  * preliminary feedback; outputs u = τ, r, ubar = τ̄, Vr = ½ m r² */
-static void tracking_step(KCtrl *c, const KLink *L) {
+static void tracking_step(KCtrl *c, const KLink *L, long long s) {
     const double *y = L[c->y_link].held;
     double lam = c->lam, r = y[1] + lam * y[0], acc = 0.0;
     int present = 0;
     for (int k = 0; k < c->n_nbr; k++) {
         const KLink *q = &L[c->nbr_link[k]];
-        if (!q->has_held) continue;
+        if (!slot_on(q, s)) continue;
         present++;
         acc += c->nbr_w[k] * ((q->held[1] + lam * q->held[0]) - r);
     }
@@ -269,12 +334,14 @@ static void tracking_step(KCtrl *c, const KLink *L) {
     c->out[3] = 0.5 * c->mass * (r * r);
 }
 
-static void law_step(KCtrl *c, const KLink *L, double t) {
+/* A law at step s (time t): neighbour slots that are not on are skipped, as
+ * ControllerRuntime.assemble leaves them out of Neighbours. */
+static void law_step(KCtrl *c, const KLink *L, double t, long long s) {
     const double *y = L[c->y_link].held;
-    if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L); return; }
-    if (c->law == LAW_TRACKING) { tracking_step(c, L); return; }
+    if (c->law == LAW_SPRING_CHI) { spring_chi_step(c, L, s); return; }
+    if (c->law == LAW_TRACKING) { tracking_step(c, L, s); return; }
     int d = c->d, present = 0;
-    for (int k = 0; k < c->n_nbr; k++) present += L[c->nbr_link[k]].has_held;
+    for (int k = 0; k < c->n_nbr; k++) present += slot_on(&L[c->nbr_link[k]], s);
     double *u = c->out;                       /* port u comes first */
     if (c->law == LAW_SPRING_DAMPER) {        /* y = [x, v]: u has d/2 values */
         int h = d / 2;
@@ -282,7 +349,7 @@ static void law_step(KCtrl *c, const KLink *L, double t) {
             double acc = 0.0;
             for (int k = 0; k < c->n_nbr; k++) {
                 const KLink *q = &L[c->nbr_link[k]];
-                if (!q->has_held) continue;
+                if (!slot_on(q, s)) continue;
                 const double *yj = q->held;
                 acc += c->nbr_w[k] * (c->K * (yj[e] - y[e]) + c->B * (yj[h + e] - y[h + e]));
             }
@@ -297,7 +364,7 @@ static void law_step(KCtrl *c, const KLink *L, double t) {
         double acc = 0.0;
         for (int k = 0; k < c->n_nbr; k++) {
             const KLink *q = &L[c->nbr_link[k]];
-            if (!q->has_held) continue;
+            if (!slot_on(q, s)) continue;
             double yj = q->held[e], w = c->nbr_w[k];
             if (c->law == LAW_KURAMOTO) acc += w * sin(yj - y[e]);
             else if (c->law == LAW_OUTPUT_SYNC) acc += w * (c->sigma * yj - y[e]);
@@ -348,8 +415,13 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
                 if (!isfinite(p->out[j])) { res->index = j; FAIL(K_NAN, i, 0); }
         }
         /* the network delivers what is due at k, plant outputs are sent */
+        if (m->py_net) {     /* first: a failure there leaves these ring links untouched */
+            int st = ((py_net_f)m->py_net)(k, 0);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
+            if (q->mode == LINK_NET) continue;
             int st = link_deliver(m, q, sstep);
             if (st <= 1 && q->src_kind == END_PLANT) st = link_send(m, q, sstep, P[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
@@ -361,16 +433,20 @@ long long cosim_kernel_run(KModel *m, long long tick0, long long nsteps, KResult
             KCtrl *q = &m->C[c];
             if (k % q->period) continue;
             if (q->law == LAW_PYTHON) { py_due = 1; continue; }
-            law_step(q, L, t);
+            law_step(q, L, t, sstep);
             if (ctrl_check(q, res)) FAIL(K_CTRL_NAN, c, 0);
         }
         if (py_due) {
             int st = ((py_step_f)m->py_step)(k);
             if (st) FAIL(K_PYTHON, 0, st);
         }
+        if (m->py_net) {
+            int st = ((py_net_f)m->py_net)(k, 1);
+            if (st) FAIL(K_PYTHON, 0, st);
+        }
         for (int l = 0; l < m->nl; l++) {
             KLink *q = &L[l];
-            if (q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
+            if (q->mode == LINK_NET || q->src_kind != END_CONTROLLER || k % m->C[q->src].period) continue;
             int st = link_send(m, q, sstep, m->C[q->src].out);
             if (st > 1) FAIL(K_SET_ERROR, q->dst, st);
         }

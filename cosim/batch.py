@@ -253,6 +253,7 @@ class BatchGroup:
         self.links = [[links[flat_links[i]] if i >= 0 else _NO_LINK for i in flat]
                       for flat in self.layout.flat_lists]       # per port, its links in order
         self._windowed = any(links[li].windows is not None for li in flat_links)
+        self._block = None
 
     def bind_block(self, block: np.ndarray, flags: np.ndarray, at: np.ndarray,
                    slot_links: Sequence[Sequence[int]]) -> None:

@@ -94,6 +94,7 @@ def assert_same(py, cc, status="complete"):
     assert cc.run["engine"] == "compiled" and py.run["engine"] == "python"
     assert (py.out_dir / "results.parquet").read_bytes() == (cc.out_dir / "results.parquet").read_bytes()
     assert py.run["links"] == cc.run["links"]
+    assert py.run["ticks_done"] == cc.run["ticks_done"]           # what "simulated" reports
     # the Python loop steps the shipped laws as a batch, whose message also names the batch
     pe, ce = py.run["error"] or {}, cc.run["error"] or {}
     assert {k: v for k, v in pe.items() if k != "message"} == {k: v for k, v in ce.items() if k != "message"}
@@ -273,19 +274,6 @@ def test_a_plant_that_overflows_fails_the_same_way(tmp_path):
     assert_same(py, cc, status="failed")
     assert cc.run["error"]["message"].startswith("plant 'p2'")
     assert "fmi2DoStep returned error at t = 0 s" in cc.run["error"]["message"]
-
-
-@pytest.mark.parametrize("change,reason", [
-    ('delay = { model = "jitter", mean = 0.01, std = 0.002 }', "random or time-varying delay"),
-    ('loss = { model = "bernoulli", p = 0.1 }', "loss"),
-])
-def test_what_is_not_compiled_runs_in_python_with_the_reason(tmp_path, change, reason):
-    text = OSC.format(engine="auto", stop=0.01, law="nonlinear_sync", params='{ chi = "linear" }',
-                      topology="ring", history="hold_initial", delay=0.0)
-    text = text.replace("delay = 0.0", change)
-    res = run_scenario(write(tmp_path, text), tmp_path / "out", plots=False)
-    assert res.status == "complete", res.run["error"]
-    assert res.run["engine"] == "python" and reason in res.run["engine_reason"], res.run["engine_reason"]
 
 
 PYTHON_LAWS = [      # stepped in Python from inside the compiled loop, per agent or as a batch

@@ -37,6 +37,7 @@ from can_remote.server import RemoteServer, RemoteServerProtocol
 from can_remote.websocket import WebSocket, get_accept_key
 
 from ..errors import RunFailure
+from .can_wire import frame_length, unmask
 from ..supervise import parent_alive, set_parent_death_signal, spawn, stop_process
 
 log = logging.getLogger(__name__)
@@ -133,6 +134,8 @@ class _RelayConn:
                 log.warning("relay: closing client on bus %s: %s", self.channel, exc.reason)
                 self.write(_ws_frame(0x8, exc.code.to_bytes(2, "big") + exc.reason.encode()[:120]))
                 self.relay.drop(self, flush=True)
+            finally:
+                self.relay.flush()
 
     def _handshake(self) -> None:
         end = self.buf.find(b"\r\n\r\n")
@@ -174,15 +177,10 @@ class _RelayConn:
                 raise _Close(1002, f"unknown opcode {op:#x}")
             if not b2 & 0x80:
                 raise _Close(1002, "an unmasked frame from a client")
-            n, pos = b2 & 0x7F, 2
-            if n == 126:
-                if len(buf) < 4:
-                    return
-                n, pos = int.from_bytes(buf[2:4], "big"), 4
-            elif n == 127:
-                if len(buf) < 10:
-                    return
-                n, pos = int.from_bytes(buf[2:10], "big"), 10
+            length = frame_length(buf)
+            if length is None:
+                return
+            n, pos = length
             if op in _CONTROL_OPS and (n > 125 or not fin):
                 raise _Close(1002, "a control frame longer than 125 bytes or fragmented")
             if n > MAX_FRAME:                   # refused before any of it is buffered
@@ -190,10 +188,7 @@ class _RelayConn:
             need = pos + 4 + n
             if len(buf) < need:
                 return
-            mask = bytes(buf[pos:pos + 4])
-            k = (mask * (n // 4 + 1))[:n]
-            payload = (int.from_bytes(buf[pos + 4:need], "little")
-                       ^ int.from_bytes(k, "little")).to_bytes(n, "little")
+            payload = unmask(buf[pos + 4:need], bytes(buf[pos:pos + 4]))
             del buf[:need]
             if op in _CONTROL_OPS:
                 self._control(op, payload)
@@ -303,6 +298,7 @@ class Relay:
         self.lsock.setblocking(False)
         self.sel.register(self.lsock, selectors.EVENT_READ, None)
         self.channels: dict[str, list[_RelayConn]] = {}
+        self._pending: dict[_RelayConn, list[bytes]] = {}
         self._stop = False
         self._stopped = threading.Event()
         self._stopped.set()
@@ -315,9 +311,21 @@ class Relay:
         self.channels.setdefault(c.channel, []).append(c)
 
     def forward(self, src: _RelayConn, frame: bytes) -> None:
+        """Queue `frame` for the other clients of src's bus; `flush` writes the queues."""
         for c in self.channels.get(src.channel, ()):
             if c is not src:
-                c.write(frame)
+                q = self._pending.get(c)
+                if q is None:
+                    self._pending[c] = [frame]
+                else:
+                    q.append(frame)
+
+    def flush(self) -> None:
+        """Write what `forward` queued while one read was parsed: the frames a client sent
+        back to back leave in one send per receiver (one wake-up of it, not one a frame)."""
+        pending, self._pending = self._pending, {}
+        for c, frames in pending.items():
+            c.write(b"".join(frames))
 
     def want_write(self, c: _RelayConn, on: bool) -> None:
         import selectors
