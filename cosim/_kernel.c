@@ -37,6 +37,22 @@ typedef struct {
 
 enum { END_PLANT = 0, END_CONTROLLER = 1 };
 
+/* LINK_SCHED: per chunk, whether each message is dropped and which arrivals happen at which
+ * step (cosim/kernel_links.py); the values in flight are kept by message number. Apart
+ * from KLink, so that the links every tick walks stay small in the cache. */
+typedef struct KSched {
+    double *store;         /* cap * n: message i at i % cap */
+    long long cap;
+    long long msg;         /* messages sent on the link so far (the next one's number) */
+    const signed char *drop;   /* per message of the chunk, from message number drop0 */
+    long long drop0;
+    const long long *ev;   /* n_ev arrivals, in order: key 2·step + phase (0: the delivery
+                            * before the controllers, 1: right after this link sends),
+                            * the message held after it, messages, Σ delay, max delay */
+    long long n_ev, ev_at;
+    long long dropped, delay_sum, delay_max;   /* of this stretch, in ticks */
+} KSched;
+
 typedef struct {
     int src_kind, src;     /* sender: a plant or a controller (index) */
     int dst_kind, dst;     /* receiver */
@@ -50,26 +66,17 @@ typedef struct {
     double *held;          /* n: what the receiver holds (hold-last) */
     int has_held;          /* 0 before the first arrival under initial history "none" */
     int mode;              /* LINK_RING, LINK_SCHED (sched_send) or LINK_NET (py_net) */
-    long long sent, delivered;   /* messages in this stretch (the network's statistics) */
-    /* LINK_SCHED: per chunk, whether each message is dropped and which arrivals happen at which
-     * step (cosim/kernel_links.py); the values in flight are kept by message number */
-    double *store;         /* cap * n: message i at i % cap */
-    long long cap;
-    long long msg;         /* messages sent on the link so far (the next one's number) */
-    const signed char *drop;   /* per message of the chunk, from message number drop0 */
-    long long drop0;
-    const long long *ev;   /* n_ev arrivals, in order: key 2·step + phase (0: the delivery
-                            * before the controllers, 1: right after this link sends),
-                            * the message held after it, messages, Σ delay, max delay */
-    long long n_ev, ev_at;
-    long long dropped, delay_sum, delay_max;   /* of this stretch, in ticks */
-    /* a switching schedule (any mode): active at step s is act[s - act0]; NULL: always */
+    /* a switching schedule (any mode): active at step s is act[s - act0]; NULL: always.
+     * Beside has_held: every law reads both for every neighbour slot (one cache line) */
     const signed char *act;
     long long act0;
+    long long sent, delivered;   /* messages in this stretch (the network's statistics) */
+    struct KSched *sched;  /* LINK_SCHED: its schedule (cold: only those links read it) */
 } KLink;
 
-/* LINK_NET: a link on a shared medium or a node, with a send trigger, loss or a random or
- * time-varying delay. Python's network carries its messages from inside the loop: py_net
+/* LINK_NET: a link on a shared medium or a node, or with a send trigger (and, in a run with
+ * any of these, every link that is not a ring). Python's network carries its messages from
+ * inside the loop: py_net
  * is called twice per tick, where master.py sends and delivers, and writes what the
  * receiver holds into held / has_held (and a plant's inputs itself). */
 enum { LINK_RING = 0, LINK_SCHED = 1, LINK_NET = 2 };
@@ -154,9 +161,10 @@ long long cosim_kernel_layout(long long *out, int cap) {
         sizeof(KLink), F(KLink, src_kind), F(KLink, src), F(KLink, dst_kind), F(KLink, dst),
         F(KLink, n), F(KLink, src_pos), F(KLink, dst_vr), F(KLink, delay), F(KLink, ring),
         F(KLink, full), F(KLink, slots), F(KLink, held), F(KLink, has_held), F(KLink, mode),
-        F(KLink, sent), F(KLink, delivered), F(KLink, store), F(KLink, cap), F(KLink, msg),
-        F(KLink, drop), F(KLink, drop0), F(KLink, ev), F(KLink, n_ev), F(KLink, ev_at),
-        F(KLink, dropped), F(KLink, delay_sum), F(KLink, delay_max), F(KLink, act), F(KLink, act0),
+        F(KLink, act), F(KLink, act0), F(KLink, sent), F(KLink, delivered), F(KLink, sched),
+        sizeof(KSched), F(KSched, store), F(KSched, cap), F(KSched, msg), F(KSched, drop),
+        F(KSched, drop0), F(KSched, ev), F(KSched, n_ev), F(KSched, ev_at), F(KSched, dropped),
+        F(KSched, delay_sum), F(KSched, delay_max),
         sizeof(KCtrl), F(KCtrl, law), F(KCtrl, period), F(KCtrl, d), F(KCtrl, y_link),
         F(KCtrl, n_nbr), F(KCtrl, nbr_link), F(KCtrl, nbr_w), F(KCtrl, n_out), F(KCtrl, out),
         F(KCtrl, n_ports), F(KCtrl, port_at), F(KCtrl, K), F(KCtrl, sigma), F(KCtrl, a),
@@ -209,22 +217,24 @@ static int arrive(KModel *m, KLink *q, const double *msg) {
 /* A scheduled link's arrival with this key, if it is the next one: the receiver holds the
  * last message the network would pop (FIFO, or (due, seq) order) and counts them all. */
 static int sched_deliver(KModel *m, KLink *q, long long key) {
-    if (q->ev_at >= q->n_ev || q->ev[5 * q->ev_at] != key) return 0;
-    const long long *e = q->ev + 5 * q->ev_at++;
+    KSched *k = q->sched;
+    if (k->ev_at >= k->n_ev || k->ev[5 * k->ev_at] != key) return 0;
+    const long long *e = k->ev + 5 * k->ev_at++;
     q->delivered += e[2] - 1;             /* arrive counts the one held */
-    q->delay_sum += e[3];
-    if (e[4] > q->delay_max) q->delay_max = e[4];
-    return arrive(m, q, q->store + (size_t)((e[1] % q->cap) * q->n));
+    k->delay_sum += e[3];
+    if (e[4] > k->delay_max) k->delay_max = e[4];
+    return arrive(m, q, k->store + (size_t)((e[1] % k->cap) * q->n));
 }
 
 /* A scheduled link sends message number msg at step s: dropped, or kept until it arrives;
  * then what arrives right after a send at s (a plant's link: all of its arrivals at s). */
 static int sched_send(KModel *m, KLink *q, long long s, const double *src) {
-    long long i = q->msg++;
+    KSched *k = q->sched;
+    long long i = k->msg++;
     q->sent++;
-    if (q->drop[i - q->drop0]) q->dropped++;
+    if (k->drop[i - k->drop0]) k->dropped++;
     else {
-        double *dst = q->store + (size_t)((i % q->cap) * q->n);
+        double *dst = k->store + (size_t)((i % k->cap) * q->n);
         for (int j = 0; j < q->n; j++) dst[j] = src[q->src_pos[j]];
     }
     return sched_deliver(m, q, 2 * s + 1);

@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
-from .kernel_links import ScheduledLinks, ring_hand_back, scheduled
+from .kernel_links import KSched, ScheduledLinks, ring_hand_back, scheduled
 from .link import ConstantDelay, NoLoss, is_zero_delay
 
 _SRC = Path(__file__).with_name("_kernel.c")
@@ -58,14 +58,9 @@ class KLink(ctypes.Structure):
                 ("dst", ctypes.c_int), ("n", ctypes.c_int), ("src_pos", P_int), ("dst_vr", P_uint),
                 ("delay", ctypes.c_longlong), ("ring", P_dbl), ("full", P_int),
                 ("slots", ctypes.c_longlong), ("held", P_dbl), ("has_held", ctypes.c_int),
-                ("mode", ctypes.c_int), ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong),
-                # LINK_SCHED, scheduled links (cosim.kernel_links)
-                ("store", P_dbl), ("cap", ctypes.c_longlong), ("msg", ctypes.c_longlong),
-                ("drop", ctypes.POINTER(ctypes.c_byte)), ("drop0", ctypes.c_longlong),
-                ("ev", ctypes.POINTER(ctypes.c_longlong)), ("n_ev", ctypes.c_longlong),
-                ("ev_at", ctypes.c_longlong), ("dropped", ctypes.c_longlong),
-                ("delay_sum", ctypes.c_longlong), ("delay_max", ctypes.c_longlong),
-                ("act", ctypes.POINTER(ctypes.c_byte)), ("act0", ctypes.c_longlong)]
+                ("mode", ctypes.c_int), ("act", ctypes.POINTER(ctypes.c_byte)), ("act0", ctypes.c_longlong),
+                ("sent", ctypes.c_longlong), ("delivered", ctypes.c_longlong),
+                ("sched", ctypes.POINTER(KSched))]      # LINK_SCHED (cosim.kernel_links)
 
 
 class KCtrl(ctypes.Structure):
@@ -117,7 +112,7 @@ class _HeldLink:
         return self.view if self.flags[self.index] else None
 
 
-SHARED = (KPlant, KLink, KCtrl, KResult, KModel)     # in the order cosim_kernel_layout lists them
+SHARED = (KPlant, KLink, KSched, KCtrl, KResult, KModel)     # in the order cosim_kernel_layout lists them
 END_PLANT, END_CONTROLLER = 0, 1
 MAX_VALUES = 64                                       # per message (a C stack buffer)
 
@@ -721,8 +716,9 @@ class CompiledLoop:
                 if handover:
                     break
         finally:
-            if not self._handed:
-                self._hand_back(res.tick if res.code else tick)
+            if not self._handed:          # a run that ends complete leaves no one to read the rings
+                self._hand_back(res.tick if res.code else tick,
+                                rings=bool(res.code) or handover or done < nsteps)
         if handover and not res.code and not m.stop_requested:
             return self._python_from(tick, plant_steps)
         return tick, plant_steps
@@ -757,8 +753,11 @@ class CompiledLoop:
         for i in range(len(self.m.plants)):
             self.m._sample(i, tick)
 
-    def _hand_back(self, tick: int) -> None:
-        """Outputs, controller values and link statistics back to the master and network."""
+    def _hand_back(self, tick: int, rings: bool = True) -> None:
+        """Outputs, controller values, link statistics and held values back to the master
+        and network, and (rings) the ring links' messages in flight, as the Python loop
+        leaves its queues — for the Python loop to go on from here, or to be inspected
+        after a failure; at the end of a complete run they would only be dropped."""
         self._handed = True
         m = self.m
         for i, o in enumerate(self.outs):
@@ -776,6 +775,8 @@ class CompiledLoop:
             if k.mode == LINK_RING:
                 m.net.account_stretch(l.index, k.sent, k.delivered, k.delay)
                 k.sent = k.delivered = 0
+                if not rings:
+                    continue
                 ring, full = self._keep_ring[l.index]
                 ring_hand_back(m.net, l.index, k, np.frombuffer(ring, dtype=np.float64),
                                np.frombuffer(full, dtype=np.int32), tick, m.plan.step)

@@ -36,6 +36,14 @@ _I64 = ctypes.POINTER(ctypes.c_longlong)
 _DBL = ctypes.POINTER(ctypes.c_double)
 
 
+class KSched(ctypes.Structure):
+    """A scheduled link's chunk and messages in flight (KSched of _kernel.c)."""
+    _fields_ = [("store", _DBL), ("cap", ctypes.c_longlong), ("msg", ctypes.c_longlong),
+                ("drop", _I8), ("drop0", ctypes.c_longlong), ("ev", _I64), ("n_ev", ctypes.c_longlong),
+                ("ev_at", ctypes.c_longlong), ("dropped", ctypes.c_longlong),
+                ("delay_sum", ctypes.c_longlong), ("delay_max", ctypes.c_longlong)]
+
+
 def scheduled(net_link, step: int) -> bool:
     """Whether a network link needs a drawn schedule (mode 1) rather than the ring of a
     constant whole-step delay (mode 0)."""
@@ -62,6 +70,8 @@ class _Scheduled:
 
     def __init__(self, net, index: int, klink, step: int, every: int, from_plant: bool):
         self.net, self.index, self.k = net, index, klink
+        self.ks = KSched()
+        klink.sched = ctypes.pointer(self.ks)
         self.link = link = net.links[index]
         self.step, self.every, self.from_plant = step, every, from_plant
         self.size = link.size
@@ -79,8 +89,8 @@ class _Scheduled:
         link.fifo_queue.clear()
         link.heap.clear()
         net._pending.discard(index)
-        klink.msg, klink.cap = self.msg, self.cap
-        klink.store = _ptr(self.store, _DBL)
+        self.ks.msg, self.ks.cap = self.msg, self.cap
+        self.ks.store = _ptr(self.store, _DBL)
         self.chunk = None
 
     def plan(self, tick0: int, n: int, stop_step: int) -> int | None:
@@ -129,7 +139,7 @@ class _Scheduled:
         drop8 = drop.astype(np.int8)
         self.chunk = dict(saved=saved, sends=sends, msg=msg, sent=sent, due=due, here=here,
                           keys=keys, ev=ev, drop=drop8, msg0=self.msg)
-        k = self.k
+        k = self.ks
         k.drop, k.drop0 = _ptr(drop8, _I8), self.msg
         k.ev, k.n_ev, k.ev_at = _ptr(ev, _I64), len(ev), 0
         return fail
@@ -152,7 +162,7 @@ class _Scheduled:
         keep = self.p_msg[-(-self.p_due // self.step) <= stop_step]
         store[keep % cap] = self.store[keep % self.cap]
         self.cap, self.store = cap, store
-        self.k.cap, self.k.store = cap, _ptr(store, _DBL)
+        self.ks.cap, self.ks.store = cap, _ptr(store, _DBL)
 
     def end_chunk(self) -> None:
         """After the loop ran (part of) the chunk: the messages still in flight, and the
@@ -160,7 +170,7 @@ class _Scheduled:
         c, self.chunk = self.chunk, None
         if c is None:
             return
-        k = self.k
+        k = self.ks
         sent_n = k.msg - c["msg0"]
         if sent_n < len(c["sends"]):
             link = self.link
@@ -181,13 +191,13 @@ class _Scheduled:
         """Statistics of the stretch and the messages in flight into the network link (a
         message due after the run ends is never delivered; its value is not kept)."""
         self.end_chunk()
-        k, s = self.k, self.link.stats
+        k, ks, s = self.k, self.ks, self.link.stats
         s.sent += k.sent
-        s.dropped += k.dropped
+        s.dropped += ks.dropped
         s.delivered += k.delivered
-        s.delay_sum += k.delay_sum
-        s.delay_max = max(s.delay_max, k.delay_max)
-        k.sent = k.dropped = k.delivered = k.delay_sum = k.delay_max = 0
+        s.delay_sum += ks.delay_sum
+        s.delay_max = max(s.delay_max, ks.delay_max)
+        k.sent = k.delivered = ks.dropped = ks.delay_sum = ks.delay_max = 0
         link = self.link
         link.fifo_queue.clear()
         link.heap.clear()
@@ -246,16 +256,20 @@ class ScheduledLinks:
 
 
 def ring_hand_back(net, index: int, klink, ring: np.ndarray, full: np.ndarray, tick: int, step: int) -> None:
-    """The messages in the ring of a constant-delay link into the network's queue (sent at
-    the step s ≡ slot mod D in the last D steps), oldest first."""
+    """The messages in the ring of a constant-delay link into the network's FIFO queue (sent
+    at the step s ≡ slot mod D in the last D steps), oldest first — one copy of the ring's
+    rows per link, as thousands of links with long delays hand back hundreds of thousands."""
     D = klink.slots
     if D == 0:
         return
+    slots = np.flatnonzero(full[:D])
+    if not len(slots):
+        return
     s_now = tick // step
+    sent_steps = s_now - ((s_now - slots) % D)
+    order = np.argsort(sent_steps)
     link = net.links[index]
-    items = []
-    for i in np.flatnonzero(full[:D]).tolist():
-        s = s_now - ((s_now - i) % D)
-        items.append((s * step, ring[i * link.size:(i + 1) * link.size].copy()))
-    for sent, value in sorted(items, key=lambda x: x[0]):
-        net._enqueue(link, sent, sent + klink.delay, value)
+    values = ring[:D * link.size].reshape(D, link.size)[slots[order]]     # fancy index: a copy
+    sent = (sent_steps[order] * step).tolist()
+    link.fifo_queue.extend(zip([s + klink.delay for s in sent], sent, values))
+    net._pending.add(index)
