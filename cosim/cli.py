@@ -337,7 +337,12 @@ COMMANDS = {"build": cmd_build, "orchestrate": cmd_orchestrate, "check": cmd_che
 def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
-        code = _run(argv)
+        try:
+            code = _run(argv)
+        except SystemExit as exc:   # argparse's --help and usage errors exit from inside
+            if not isinstance(exc.code, (int, type(None))):
+                raise
+            code = exc.code or 0
         sys.stdout.flush()          # a closed pipe shows up here, not at interpreter exit
     except BrokenPipeError:
         # the reader went away (`cosim check … | head`): stop quietly with the usual code;
