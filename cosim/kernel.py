@@ -36,7 +36,7 @@ import numpy as np
 from .errors import BadInput, RunFailure
 from .fmi_io import status_name
 from .kernel_links import KSched, ScheduledLinks, ring_hand_back, scheduled
-from .link import ConstantDelay, NoLoss, is_zero_delay
+from .link import ConstantDelay, is_zero_delay
 
 _SRC = Path(__file__).with_name("_kernel.c")
 # no FMA contraction: numpy rounds a*b and then +c, so must C
@@ -301,9 +301,8 @@ def carried_by_network(net_link, step: int) -> bool:
     """Whether the Python network carries this link from inside the compiled loop
     (LINK_NET): everything but a constant whole-step delay with no loss, trigger, medium or
     node — the C ring buffers move only those."""
-    ticks = _delay_ticks(net_link)
     return (net_link.medium is not None or net_link.node is not None or net_link.trigger is not None
-            or not isinstance(net_link.loss, NoLoss) or ticks is None or ticks % step != 0)
+            or scheduled(net_link, step))
 
 
 def _link_reason(plan, network) -> str | None:
@@ -755,9 +754,9 @@ class CompiledLoop:
 
     def _hand_back(self, tick: int, rings: bool = True) -> None:
         """Outputs, controller values, link statistics and held values back to the master
-        and network, and (rings) the ring links' messages in flight, as the Python loop
-        leaves its queues — for the Python loop to go on from here, or to be inspected
-        after a failure; at the end of a complete run they would only be dropped."""
+        and network, and (rings) the ring and scheduled links' messages in flight, as the
+        Python loop leaves its queues — for the Python loop to go on from here, or to be
+        inspected after a failure; at the end of a complete run they would only be dropped."""
         self._handed = True
         m = self.m
         for i, o in enumerate(self.outs):
@@ -765,7 +764,7 @@ class CompiledLoop:
         self._plant_times(tick)
         for j, (ports, out) in enumerate(self.ctrl_out):
             m.ctrl_values[j] = {name: out[o:o + n].copy() for name, (o, n) in ports.items()}
-        self.sched.hand_back()
+        self.sched.hand_back(in_flight=rings)
         for l in self.links:
             k = self.L[l.index]
             if k.mode == LINK_NET:        # a LINK_NET link's state is the network's own

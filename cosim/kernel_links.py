@@ -187,9 +187,9 @@ class _Scheduled:
         self.p_msg, self.p_sent, self.p_due = c["msg"][left], c["sent"][left], c["due"][left]
         self.msg = k.msg
 
-    def hand_back(self, stop_step: int) -> None:
-        """Statistics of the stretch and the messages in flight into the network link (a
-        message due after the run ends is never delivered; its value is not kept)."""
+    def hand_back(self, stop_step: int, in_flight: bool = True) -> None:
+        """Statistics of the stretch and (in_flight) the messages in flight into the network
+        link (a message due after the run ends is never delivered; its value is not kept)."""
         self.end_chunk()
         k, ks, s = self.k, self.ks, self.link.stats
         s.sent += k.sent
@@ -202,6 +202,8 @@ class _Scheduled:
         link.fifo_queue.clear()
         link.heap.clear()
         self.net._pending.discard(self.index)
+        if not in_flight:
+            return
         values = self.store[self.p_msg % self.cap]      # a copy: the network keeps rows of it
         values[-(-self.p_due // self.step) > stop_step] = np.nan
         for sent, due, value in zip(self.p_sent.tolist(), self.p_due.tolist(), values):
@@ -250,9 +252,9 @@ class ScheduledLinks:
         for s in self.links:
             s.end_chunk()
 
-    def hand_back(self) -> None:
+    def hand_back(self, in_flight: bool = True) -> None:
         for s in self.links:
-            s.hand_back(self.stop_step)
+            s.hand_back(self.stop_step, in_flight)
 
 
 def ring_hand_back(net, index: int, klink, ring: np.ndarray, full: np.ndarray, tick: int, step: int) -> None:
